@@ -1,0 +1,35 @@
+#!/usr/bin/env python
+"""Optimise a character's brush trajectories: ``python scripts/optimize.py char=思``.
+
+Writes into the Hydra run directory (``outputs/<date>/<time>/``): reference,
+initial and optimised images, overlays, ``result.pt``, ``trajectory.json``,
+``metrics.json`` and TensorBoard events. ``-m char=思,我,空`` runs several.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from torchcalli.cli import prepare_argv, user_errors
+
+prepare_argv()  # before Hydra parses: char=思 -> char='思'
+
+import hydra  # noqa: E402
+from hydra.core.hydra_config import HydraConfig  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
+
+from torchcalli.config import register_configs  # noqa: E402
+
+register_configs()
+
+
+@hydra.main(version_base=None, config_path="../conf", config_name="config")
+@user_errors
+def main(cfg: DictConfig) -> None:
+    from torchcalli.pipeline import run
+
+    run(cfg, Path(HydraConfig.get().runtime.output_dir))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,89 @@
+"""Command-line forms of ``scripts/optimize.py`` and its user errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from tests.conftest import REPO
+from torchcalli.cli import quote_overrides
+
+
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        (["char=思"], ["char='思'"]),
+        (["char='思'"], ["char='思'"]),
+        (['char="思"'], ['char="思"']),
+        (["char=U+601D"], ["char='U+601D'"]),
+        (["char=4e00"], ["char='4e00'"]),
+        (["-m", "char=思,我,空"], ["-m", "char='思','我','空'"]),
+        (["char='思',我"], ["char='思','我'"]),
+        (["char=choice('思','我')"], ["char=choice('思','我')"]),
+        (["+char=思", "canvas.pixels=64"], ["+char='思'", "canvas.pixels=64"]),
+        (["seed=3", "chars=x"], ["seed=3", "chars=x"]),
+    ],
+)
+def test_quote_overrides(argv, expected):
+    assert quote_overrides(argv) == expected
+
+
+def run_optimize(tmp_path, *args):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, str(REPO / "scripts" / "optimize.py"), *args]
+    cmd += [f"hydra.run.dir={tmp_path}/run", f"hydra.sweep.dir={tmp_path}/multi"]
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+
+
+def metrics(path):
+    return json.loads((path / "metrics.json").read_text(encoding="utf-8"))
+
+
+@pytest.mark.parametrize("form", ["char=思", "char='思'", 'char="思"', "char=U+601D", "char=601d"])
+def test_character_forms(tmp_path, form):
+    done = run_optimize(tmp_path, form, *FAST)
+    assert done.returncode == 0, done.stderr
+    assert metrics(tmp_path / "run")["char"] == "思"
+
+
+def test_multirun(tmp_path):
+    done = run_optimize(tmp_path, "-m", "char=思,我", *FAST)
+    assert done.returncode == 0, done.stderr
+    got = sorted(metrics(tmp_path / "multi" / str(i))["char"] for i in range(2))
+    assert got == sorted("思我")
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["char=鬱"], "python -m torchcalli.chars fetch"),
+        (["char=xyz"], "cannot read character name"),
+        (["canvas.pixels=0"], "canvas pixels must be between"),
+        (["canvas.size_mm=-3"], "size_mm must be > 0"),
+        (["device=cuda:7"], "device 'cuda:7' is not available"),
+        (["data.source=/nonexistent/graphics.txt"], "does not exist"),
+    ],
+)
+def test_user_errors_exit_2_with_one_line(tmp_path, args, needle):
+    done = run_optimize(tmp_path, *args, *FAST)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], done.stderr
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_mistyped_key_fails_at_once(tmp_path):
+    done = run_optimize(tmp_path, "canvas.pixel=64", *FAST)
+    assert done.returncode != 0
+    assert "pixel" in done.stderr and not (tmp_path / "run" / "metrics.json").exists()
+    done = run_optimize(tmp_path, "canvas.pixels=many", *FAST)
+    assert done.returncode != 0 and "pixels" in done.stderr
+
+
+#: Overrides that keep the command-line tests quick (no optimisation).
+FAST: tuple[str, ...] = ()
