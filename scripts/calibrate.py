@@ -1,0 +1,49 @@
+#!/usr/bin/env python
+"""Fit the dynamic brush to measured marks: ``python scripts/calibrate.py measurements=FILE``.
+
+Reads a table of z (m), width, drag, offset (mm), fits Width, Drag (lines) and
+Offset (parabola) by least squares (paper section IV-B, System Identification),
+prints the coefficients and residuals and writes a brush config (``out``, default
+``conf/brush/calibrated.yaml``) with the keys of ``conf/brush/dynamic.yaml``, so
+that ``brush=calibrated`` selects it. Bad input: one line on stderr, exit code 2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import hydra
+from hydra.utils import to_absolute_path
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import MissingMandatoryValue
+
+from torchcalli.brush.calibration import fit_brush, load_measurements
+from torchcalli.cli import user_errors
+from torchcalli.errors import TorchcalliError
+from torchcalli.io import atomic_write_text
+
+
+@hydra.main(version_base=None, config_path="../conf", config_name="calibrate")
+@user_errors
+def main(cfg: DictConfig) -> None:
+    try:
+        measurements = str(cfg.measurements)
+    except MissingMandatoryValue:
+        raise TorchcalliError("give the measurement table: measurements=FILE") from None
+    source = to_absolute_path(measurements)
+    out = to_absolute_path(str(cfg.out))
+    calibration = fit_brush(load_measurements(source))
+    brush = OmegaConf.to_yaml(OmegaConf.create(asdict(calibration.to_config())))
+    header = f"# Dynamic brush calibrated by scripts/calibrate.py from {source}\n" + "".join(
+        f"# {line}\n" for line in calibration.summary().splitlines()
+    )
+    try:
+        atomic_write_text(out, header + brush)
+    except OSError as exc:
+        raise TorchcalliError(f"cannot write the brush config {out}: {exc.strerror}") from None
+    print(calibration.summary())
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,251 @@
+"""The dynamic brush of the paper (section IV-B, eqs. (1)-(9)), batched over problems.
+
+State (x, y, z, w, d, o, theta) per sample, mm and rad. The handle P = (x, y, z)
+follows the commanded points (paper eqs. (3)-(5)). Width and drag relax towards
+the calibrated Width(z), Drag(z) with inertia K (eqs. (6), (7)). The brush's root
+is held by friction (eq. (8)): it stays where it was until the handle is farther
+than Offset(z) from it, then it is pulled along at distance Offset(z); theta
+turns to the line from the root to the handle (eq. (9)). Equation numbers are
+those of the paper's source (eq. (1) the root point, eqs. (3)-(9) the update).
+
+Conventions (paper frame, x right, y down): V(theta) = (cos theta, sin theta)
+points from the root towards the handle, and the root is
+``Root = P - o V(theta)`` (paper eq. (1)). eq. (9) as printed,
+V^-1(Root - P), would contradict eq. (1) by a sign; we keep eq. (1), so theta
+follows the motion and the mark trails the handle. The mark (paper Fig. 3, the
+authors' code) has its flat end of width w at the root and narrows along the
+parabola x = d (1 - (2 s / w)^2) (their a = d / (w/2)^2) to a tip at distance d
+from the root, on the side away from the handle: Footprint direction = -V(theta).
+The authors' code stores the angle of -V with y up, in degrees: 180 - theta 180 / pi
+(mod 360).
+
+Friction point (config ``root_ratio`` = r): the point that friction holds is
+F = P - (o + r d) V. r = 0 is eq. (1)'s root (the default). The authors' code
+held r = 0.333 (centerRootRatio); in its stay-put branch it set o = |P - F|, which
+moves F by r d each step and jumps at the snap; here the stay-put offset is the
+one that keeps F in place, o = |P - F| - r d, so the rule stays continuous.
+
+Lifted (z <= 0): Width = Drag = Offset = 0, so the equations relax w and d to 0
+and bring the root under the handle, and the mark is empty. The authors' code
+instead froze the state while lifted and reset w = d = o = 0 after every stroke.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchcalli.brush.config import DynamicBrushConfig, _polynomial
+from torchcalli.brush.simple import STATE_SIZE, check_init_state, check_points, dipped_state
+from torchcalli.errors import TorchcalliError
+from torchcalli.footprint import TEARDROP, Footprint
+
+__all__ = ["DynamicBrush", "teardrop_footprint"]
+
+
+def _polyval(coeffs: tuple[float, ...], z: Tensor) -> Tensor:
+    """Horner evaluation, highest power first."""
+    out = torch.full_like(z, coeffs[0])
+    for c in coeffs[1:]:
+        out = out * z + c
+    return out
+
+
+def teardrop_footprint(states: Tensor) -> Footprint:
+    """The marks of a run of brush states (paper eq. (1), Fig. 3).
+
+    Args:
+        states: (B, M, 7) (x, y, z, w, d, o, theta) mm/rad.
+    Returns:
+        Footprint "teardrop": root (B, M, 2) mm = P - o V(theta), direction
+        (B, M, 2) = -V(theta) (root towards the tip), width (B, M) mm = w and
+        length (B, M) mm = d, both 0 where the brush is lifted (z <= 0).
+    """
+    if not isinstance(states, Tensor) or states.ndim != 3 or states.shape[-1] != STATE_SIZE:
+        shape = tuple(states.shape) if isinstance(states, Tensor) else type(states)
+        raise TorchcalliError(f"states must have shape (B, M, 7), got {shape}")
+    xy, z = states[..., :2], states[..., 2]
+    w, d, o, theta = states[..., 3], states[..., 4], states[..., 5], states[..., 6]
+    v = torch.stack((torch.cos(theta), torch.sin(theta)), dim=-1)  # (B, M, 2)
+    root = xy - o[..., None] * v
+    touching = z > 0  # the authors' code draws nothing for z <= 0
+    zero = torch.zeros_like(w)
+    return Footprint(
+        shape=TEARDROP,
+        root=root,
+        direction=-v,
+        width=torch.where(touching, w, zero),
+        length=torch.where(touching, d, zero),
+    )
+
+
+class DynamicBrush:
+    """The paper's dynamic virtual brush with calibrated Width, Drag and Offset.
+
+    Width(z), Drag(z), Offset(z) are the config's polynomials clamped at 0 (relu)
+    and 0 for z <= 0, so a lifted brush paints nothing and no size turns
+    negative; Offset is evaluated at min(z, offset_z_max) and scaled by
+    offset_scale.
+    """
+
+    kind = "dynamic"
+
+    def __init__(self, config: DynamicBrushConfig | None = None) -> None:
+        config = DynamicBrushConfig() if config is None else config
+        config.check()
+        self.width_coeffs = _polynomial("width", config.width)
+        self.drag_coeffs = _polynomial("drag", config.drag)
+        self.offset_coeffs = _polynomial("offset", config.offset)
+        self.offset_scale = float(config.offset_scale)
+        self.offset_z_max = float(config.offset_z_max)
+        self.inertia_width = float(config.inertia_width)
+        self.inertia_drag = float(config.inertia_drag)
+        self.root_ratio = float(config.root_ratio)
+        self.direction_eps = float(config.direction_eps)
+        self.initial_direction_mm = float(config.initial_direction_mm)
+
+    # -- calibrated functions of z (paper section IV-B, System Identification) -------------
+
+    def width(self, z: Tensor) -> Tensor:
+        """Width(z), any shape: z mm -> mm, 0 for z <= 0."""
+        f = torch.relu(_polyval(self.width_coeffs, z))
+        return torch.where(z > 0, f, torch.zeros_like(f))
+
+    def drag(self, z: Tensor) -> Tensor:
+        """Drag(z), any shape: z mm -> mm, 0 for z <= 0."""
+        f = torch.relu(_polyval(self.drag_coeffs, z))
+        return torch.where(z > 0, f, torch.zeros_like(f))
+
+    def offset(self, z: Tensor) -> Tensor:
+        """Offset(z) times offset_scale, any shape: z mm -> mm, 0 for z <= 0."""
+        zc = torch.clamp(z, max=self.offset_z_max)
+        f = self.offset_scale * torch.relu(_polyval(self.offset_coeffs, zc))
+        return torch.where(z > 0, f, torch.zeros_like(f))
+
+    # -- dynamics -----------------------------------------------------------------------------
+
+    def initial_state(self, points: Tensor) -> Tensor:
+        """Freshly dipped state (B, 7) of ``points`` (B, M, 3) mm: w = d = o = 0,
+        theta along the first motion (paper section V-G)."""
+        check_points(points)
+        return dipped_state(points, self.initial_direction_mm)
+
+    def _relax(self, target: Tensor, start: Tensor, k: float) -> Tensor:
+        """Paper eqs. (6), (7) in closed form: s_i = k s_{i-1} + (1 - k) target_i, s_0 = start.
+
+        The recurrence is linear and independent of the friction, so the whole run
+        is one matmul with L_ij = (1 - k) k^(i-j) (1 <= j <= i) instead of a loop.
+
+        Args:
+            target: (B, M) mm, Width(z) or Drag(z) at every sample.
+            start: (B,) mm, the value at sample 0.
+        Returns:
+            (B, M) mm.
+        """
+        m = target.shape[1]
+        i = torch.arange(m, device=target.device)
+        lag = i[:, None] - i[None, :]  # (M, M)
+        use = (lag >= 0) & (i[None, :] >= 1)
+        weights = (1.0 - k) * torch.full((m, m), k, dtype=target.dtype, device=target.device).pow(
+            lag.clamp(min=0)
+        )
+        lower = torch.where(use, weights, torch.zeros_like(weights))
+        carry = torch.full((m,), k, dtype=target.dtype, device=target.device).pow(i)
+        return target @ lower.T + start[:, None] * carry
+
+    def _friction(
+        self, xy: Tensor, o: Tensor, d: Tensor, v: Tensor, xy1: Tensor, d1: Tensor, off1: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Paper eqs. (8), (9) for one step.
+
+        Args:
+            xy: (B, 2) mm handle, o: (B,) mm offset, d: (B,) mm drag, v: (B, 2) unit
+                V(theta) at step i; xy1: (B, 2) mm handle, d1: (B,) mm drag,
+                off1: (B,) mm Offset(z) at step i + 1.
+        Returns:
+            o1 (B,) mm and v1 (B, 2) unit vector at step i + 1.
+        """
+        held = xy - (o + self.root_ratio * d)[:, None] * v  # eq. (1) when root_ratio = 0
+        u = xy1 - held
+        # eq. (9): the brush turns to the line from the held point to the handle,
+        # anchored direction_eps behind it so that a still handle keeps its direction
+        a = u + self.direction_eps * v
+        n2 = (a * a).sum(-1, keepdim=True)
+        ok = n2 > (1e-3 * self.direction_eps) ** 2
+        v1 = torch.where(ok, a, v) * torch.rsqrt(torch.where(ok, n2, torch.ones_like(n2)))
+        # eq. (8): o = min(Offset(z), Offset'), Offset' keeping the held point in place
+        stay = (v1 * u).sum(-1) - self.root_ratio * d1
+        return torch.relu(torch.minimum(off1, stay)), v1
+
+    def step(self, state: Tensor, point: Tensor) -> Tensor:
+        """Advance the brush by one commanded point (paper eqs. (3)-(9)).
+
+        Args:
+            state: (B, 7) (x, y, z, w, d, o, theta) mm/rad.
+            point: (B, 3) mm, the next handle position.
+        Returns:
+            (B, 7) the next state.
+        """
+        if not isinstance(point, Tensor) or point.ndim != 2 or point.shape[1] != 3:
+            shape = tuple(point.shape) if isinstance(point, Tensor) else type(point)
+            raise TorchcalliError(f"point must have shape (B, 3) mm, got {shape}")
+        check_init_state(state, point[:, None, :])
+        z1 = point[:, 2]
+        kw, kd = self.inertia_width, self.inertia_drag
+        w1 = kw * state[:, 3] + (1.0 - kw) * self.width(z1)
+        d1 = kd * state[:, 4] + (1.0 - kd) * self.drag(z1)
+        theta = state[:, 6]
+        v = torch.stack((torch.cos(theta), torch.sin(theta)), dim=-1)
+        o1, v1 = self._friction(
+            state[:, :2], state[:, 5], state[:, 4], v, point[:, :2], d1, self.offset(z1)
+        )
+        theta1 = torch.atan2(v1[:, 1], v1[:, 0])
+        return torch.stack((point[:, 0], point[:, 1], z1, w1, d1, o1, theta1), dim=-1)
+
+    def rollout(self, points: Tensor, init_state: Tensor | None = None) -> Tensor:
+        """Brush states along whole strokes.
+
+        Args:
+            points: (B, M, 3) mm commanded handle positions.
+            init_state: (B, 7) or None (freshly dipped). Its x, y, z are replaced by
+                the first point: the brush keeps its shape while carried in the air.
+        Returns:
+            (B, M, 7) states; states[:, 0] is the (carried or dipped) start.
+        """
+        check_points(points)
+        if init_state is None:
+            init_state = dipped_state(points, self.initial_direction_mm)
+        else:
+            check_init_state(init_state, points)
+        xy, z = points[..., :2], points[..., 2]
+        w = self._relax(self.width(z), init_state[:, 3], self.inertia_width)  # (B, M)
+        d = self._relax(self.drag(z), init_state[:, 4], self.inertia_drag)
+        off = self.offset(z)
+        theta0 = init_state[:, 6]
+        o = init_state[:, 5]
+        v = torch.stack((torch.cos(theta0), torch.sin(theta0)), dim=-1)
+        offsets, directions = [o], []
+        for i in range(1, points.shape[1]):  # the time recurrence of eqs. (8), (9)
+            o, v = self._friction(xy[:, i - 1], o, d[:, i - 1], v, xy[:, i], d[:, i], off[:, i])
+            offsets.append(o)
+            directions.append(v)
+        vs = torch.stack(directions, dim=1)  # (B, M-1, 2)
+        theta = torch.cat((theta0[:, None], torch.atan2(vs[..., 1], vs[..., 0])), dim=1)
+        o_all = torch.stack(offsets, dim=1)
+        return torch.stack((xy[..., 0], xy[..., 1], z, w, d, o_all, theta), dim=-1)
+
+    def footprints(
+        self, points: Tensor, init_state: Tensor | None = None
+    ) -> tuple[Footprint, Tensor]:
+        """One teardrop mark per sample.
+
+        Args:
+            points: (B, M, 3) mm commanded handle positions (z <= 0 lifted).
+            init_state: (B, 7) or None (freshly dipped); pass a previous stroke's
+                ``states[:, -1]`` to write without dipping.
+        Returns:
+            Footprint (see :func:`teardrop_footprint`) with (B, M) fields and the
+            states (B, M, 7) = (x, y, z, w, d, o, theta) mm/rad.
+        """
+        states = self.rollout(points, init_state)
+        return teardrop_footprint(states), states
