@@ -1,0 +1,91 @@
+#!/usr/bin/env python
+"""Write an optimised character with the Franka Panda: ``python scripts/robot.py run_dir=DIR``.
+
+Reads ``DIR/result.pt`` (written by ``scripts/optimize.py``: its ``trajectory`` is
+the dense paper-frame path of every stroke in mm, an (S, M, 3) tensor or a list of
+(M_s, 3) tensors) and writes ``DIR/robot/``:
+``joint_trajectory.csv`` (``t,q1,...,q7``, s and rad), ``joint_trajectory.json``,
+``program.npz`` and ``scene.glb``. The workcell is the ``robot`` config group
+(``conf/robot/panda.yaml``): override any key, e.g. ``robot.paper.xyz_mm=[500,50,0]``
+or ``robot.urdf=/path/to/panda.urdf``. A user error prints one line and exits 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from torchcalli.cli import prepare_argv, user_errors
+
+prepare_argv(("run_dir",))  # before Hydra parses: quote the path
+# this job writes only into DIR/robot: no Hydra output folder, no log file
+_QUIET = (
+    "hydra.run.dir=.",
+    "hydra.output_subdir=null",
+    "hydra/job_logging=none",
+    "hydra/hydra_logging=none",
+)
+_given = {arg.split("=")[0] for arg in sys.argv[1:]}
+sys.argv[1:1] = [o for o in _QUIET if o.split("=")[0] not in _given]
+
+import hydra  # noqa: E402
+import torch  # noqa: E402
+from hydra.core.config_store import ConfigStore  # noqa: E402
+from hydra.utils import to_absolute_path  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
+
+from torchcalli.errors import TorchcalliError  # noqa: E402
+from torchcalli.robot.config import RobotConfig  # noqa: E402
+from torchcalli.robot.export import format_summary, write_robot_outputs  # noqa: E402
+
+
+@dataclass
+class RobotJobConfig:
+    """``scripts/robot.py``: a run directory and the workcell (``robot`` group)."""
+
+    defaults: list[Any] = field(default_factory=lambda: ["_self_", {"robot": "panda"}])
+    run_dir: str | None = None
+    robot: RobotConfig = field(default_factory=RobotConfig)
+
+
+ConfigStore.instance().store(name="robot_job", node=RobotJobConfig)
+
+
+def load_result(run_dir: Path) -> dict:
+    """``run_dir/result.pt`` as a dict whose ``trajectory`` is a list of (M_s, 3) mm tensors."""
+    if not run_dir.is_dir():
+        raise TorchcalliError(
+            f"run_dir {run_dir} is not a folder; pass the run directory of scripts/optimize.py"
+        )
+    path = run_dir / "result.pt"
+    if not path.is_file():
+        raise TorchcalliError(f"{path} not found; run scripts/optimize.py first")
+    try:
+        result = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several kinds for a damaged file
+        raise TorchcalliError(f"cannot read {path}: {str(exc).splitlines()[0]}") from None
+    trajectory = result.get("trajectory") if isinstance(result, dict) else None
+    if isinstance(trajectory, torch.Tensor) and trajectory.ndim == 3:
+        result["trajectory"] = list(trajectory.unbind(0))  # (S, M, 3) -> S strokes
+    elif not isinstance(trajectory, (list, tuple)):
+        raise TorchcalliError(
+            f"{path} holds no 'trajectory': an (S, M, 3) tensor or a list of (M_s, 3) tensors"
+        )
+    return result
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="robot_job")
+@user_errors
+def main(cfg: DictConfig) -> None:
+    if not cfg.run_dir:
+        raise TorchcalliError("run_dir is missing: python scripts/robot.py run_dir=DIR")
+    run_dir = Path(to_absolute_path(str(cfg.run_dir)))
+    result = load_result(run_dir)
+    summary = write_robot_outputs(list(result["trajectory"]), cfg.robot, run_dir / "robot")
+    print(format_summary(summary, title=str(result.get("char", run_dir.name))))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,176 @@
+"""Workcell configuration: robot, paper, brush, ink stone, motion, IK, exports.
+
+Plain dataclasses, usable as Hydra structured configs (``conf/robot/panda.yaml``
+holds the same keys) and from Python without Hydra. Millimetres, seconds and
+radians throughout.
+
+Frames:
+    base: the robot's base link (``panda_link0``), z up.
+    paper: origin at the character box's top-left corner, x right, y down the
+        page, z = press depth (z = 0 touches the paper, z > 0 presses in), so on
+        a flat table paper +z points down, along base -z.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from torchcalli.errors import TorchcalliError
+
+__all__ = [
+    "PANDA_HOME_RAD",
+    "PANDA_VELOCITY_LIMIT_RAD_S",
+    "BrushConfig",
+    "DipConfig",
+    "ExportConfig",
+    "IKConfig",
+    "InkStoneConfig",
+    "MotionConfig",
+    "PaperConfig",
+    "RobotConfig",
+    "as_robot_config",
+]
+
+#: Franka's "ready" pose (franka_ros / MoveIt): hand pointing straight down.
+PANDA_HOME_RAD = [0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4]
+#: Franka Emika Panda datasheet, joint velocity limits dq_max (rad/s).
+PANDA_VELOCITY_LIMIT_RAD_S = [2.1750, 2.1750, 2.1750, 2.1750, 2.6100, 2.6100, 2.6100]
+
+
+@dataclass
+class PaperConfig:
+    """Pose of the paper frame in the robot base frame.
+
+    The default lays the paper flat on the robot's table, 0.5 m in front of the
+    base: the page's top edge away from the robot, paper x along base -y,
+    paper y along base -x, paper z along base -z (rpy = (pi, 0, -pi/2)).
+    """
+
+    xyz_mm: list[float] = field(default_factory=lambda: [560.0, 60.0, 0.0])
+    rpy_rad: list[float] = field(default_factory=lambda: [math.pi, 0.0, -math.pi / 2])
+    size_mm: float = 120.0  # character box side (the paper's code: 0.12 m)
+    margin_mm: float = 30.0  # sheet drawn around the box in the scene
+
+
+@dataclass
+class BrushConfig:
+    """The brush, mounted as a fixed tool on the end-effector link."""
+
+    length_mm: float = 200.0  # end-effector link origin (flange) to the tip, along its z axis
+    hair_length_mm: float = 30.0  # hair length (the paper's code: 0.03 m); scene only
+    radius_mm: float = 5.0  # handle radius; scene and finger opening
+    yaw_rad: float = 0.0  # hand turn about the vertical; 0 = hand x along base +x (ready pose)
+
+
+@dataclass
+class InkStoneConfig:
+    """A circular ink stone, given in the PAPER frame (mm)."""
+
+    center_mm: list[float] = field(default_factory=lambda: [190.0, 60.0])  # paper (x, y)
+    surface_z_mm: float = -10.0  # paper z of the ink surface; < 0: above the paper
+    radius_mm: float = 40.0
+
+
+@dataclass
+class DipConfig:
+    """Ink dipping (paper, section "Improving the Sim2Real Gap").
+
+    Press down heavily at the stone's centre to flatten the tip, then move to the
+    stone's edge in ``directions`` directions with extents falling linearly from
+    ``extent_first`` to ``extent_last`` (fractions of the stone's radius).
+    """
+
+    every: int = 1  # dip before every `every`-th stroke (0: never)
+    press_depth_mm: float = 8.0  # below the ink surface
+    press_dwell_s: float = 0.5
+    wipe_depth_mm: float = 2.0  # below the ink surface while moving to the edge
+    directions: int = 4
+    extent_first: float = 0.9
+    extent_last: float = 0.3
+    start_angle_rad: float = 0.0  # first direction, in the paper frame (0 = paper +x)
+
+
+@dataclass
+class MotionConfig:
+    """Speeds and heights of the writing program."""
+
+    write_speed_mm_s: float = 20.0  # the paper: "relatively slow end-effector velocity"
+    transit_speed_mm_s: float = 100.0
+    approach_speed_mm_s: float = 10.0  # descending to the paper and lifting off
+    dip_speed_mm_s: float = 20.0
+    safe_height_mm: float = 30.0  # above the paper (and above the ink surface)
+    step_mm: float = 2.0  # waypoint spacing on straight moves
+
+
+@dataclass
+class IKConfig:
+    """Batched damped-least-squares IK and the checks on its result."""
+
+    max_iterations: int = 100
+    position_tol_mm: float = 1e-3  # the solver stops below these
+    orientation_tol_rad: float = 1e-5
+    posture_tol_rad: float = 1e-5  # and once the null-space step is this small
+    max_position_error_mm: float = 0.1  # worse than these: out of reach
+    max_orientation_error_deg: float = 0.5
+    damping: float = 1e-3  # lambda of the damped pseudo-inverse (m, rad)
+    posture_gain: float = 0.5  # null-space pull towards the home configuration
+    max_step_rad: float = 0.3  # largest joint change per iteration
+    chunk: int = 1024  # waypoints solved together, each chunk seeded from the previous one
+    velocity_margin: float = 0.9  # retime segments to at most this fraction of the limits
+    max_joint_step_rad: float = 0.1  # larger change between waypoints: a branch flip
+
+
+@dataclass
+class ExportConfig:
+    """What ``write_robot_outputs`` writes besides the joint trajectory."""
+
+    scene: bool = True  # scene.glb
+    scene_poses: int = 4  # robot poses drawn along the path
+    meshes: str = "visual"  # "visual" or "collision" link meshes
+
+
+@dataclass
+class RobotConfig:
+    """The workcell: a Franka Panda writing on paper lying on its table."""
+
+    enabled: bool = False  # the optimiser writes robot outputs when true
+    urdf: str | None = None  # None: pybullet_data's franka_panda/panda.urdf
+    ee_link: str = "panda_hand"  # the brush is fixed to this link (its origin is the flange)
+    home_rad: list[float] = field(default_factory=lambda: list(PANDA_HOME_RAD))
+    # None: the URDF's safety_controller soft limits (= Franka datasheet q_min, q_max),
+    # else its hard <limit> values
+    joint_lower_rad: list[float] | None = None
+    joint_upper_rad: list[float] | None = None
+    velocity_limit_rad_s: list[float] | None = field(
+        default_factory=lambda: list(PANDA_VELOCITY_LIMIT_RAD_S)
+    )  # None: the URDF's <limit velocity>
+    paper: PaperConfig = field(default_factory=PaperConfig)
+    brush: BrushConfig = field(default_factory=BrushConfig)
+    ink_stone: InkStoneConfig = field(default_factory=InkStoneConfig)
+    dip: DipConfig = field(default_factory=DipConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    ik: IKConfig = field(default_factory=IKConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)
+
+
+def as_robot_config(cfg: RobotConfig | Mapping | None) -> RobotConfig:
+    """A :class:`RobotConfig` from itself, a Hydra ``DictConfig`` or a plain dict.
+
+    Missing keys take their defaults; an unknown key or a wrong type is a
+    :class:`TorchcalliError` naming it.
+    """
+    if cfg is None:
+        return RobotConfig()
+    if isinstance(cfg, RobotConfig):
+        return cfg
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(RobotConfig), cfg)
+        return OmegaConf.to_object(merged)
+    except OmegaConfBaseException as exc:
+        msg = str(exc).splitlines()[0]
+        raise TorchcalliError(f"bad robot config: {msg}") from None
