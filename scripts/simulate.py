@@ -1,0 +1,160 @@
+#!/usr/bin/env python
+"""Draw a trajectory with a virtual brush: ``python scripts/simulate.py trajectory=FILE out=PNG``.
+
+The trajectory is a JSON file ``{"strokes": [[[x, y, z], ...], ...]}`` in mm
+(paper frame: x right, y down, z press depth), or a ``.pt`` file holding a
+(S, M, 3) tensor, a list of (M_s, 3) tensors, or a dict with key ``trajectory``
+holding either. All strokes are drawn (``brush=dynamic`` or ``brush=simple``),
+composited as ink = 1 - prod(1 - ink_s) and written as a PNG with white paper
+and dark ink. Bad input: one line on stderr, exit code 2, nothing written.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import hydra
+import numpy as np
+import torch
+from hydra.core.config_store import ConfigStore
+from hydra.utils import to_absolute_path
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+from torchcalli.cli import user_errors
+from torchcalli.config import CanvasConfig, register_configs, resolve_device
+from torchcalli.errors import TorchcalliError
+from torchcalli.io import atomic_write_bytes
+from torchcalli.render import SplatConfig
+from torchcalli.simulate import as_brush, simulate, stack_strokes
+
+
+@dataclass
+class SimulateConfig:
+    """Schema of ``conf/simulate.yaml``."""
+
+    trajectory: str = MISSING
+    out: str = MISSING
+    device: str = "cpu"
+    dip: bool = True
+    canvas: CanvasConfig = field(default_factory=CanvasConfig)
+    splat: SplatConfig = field(default_factory=SplatConfig)
+    brush: Any = MISSING
+
+
+register_configs()
+ConfigStore.instance().store(name="simulate_schema", node=SimulateConfig)
+
+
+def _strokes_from_json(path: Path) -> list[torch.Tensor]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise TorchcalliError(f"{path} is not valid JSON: {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("strokes"), list):
+        raise TorchcalliError(f'{path} must hold {{"strokes": [[[x, y, z], ...], ...]}} in mm')
+    strokes = []
+    for s, stroke in enumerate(data["strokes"]):
+        ok = isinstance(stroke, list) and all(
+            isinstance(p, list)
+            and len(p) == 3
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
+            for p in stroke
+        )
+        if not ok or not stroke:
+            raise TorchcalliError(f"{path}: stroke {s} must be a list of [x, y, z] points in mm")
+        strokes.append(torch.tensor(stroke, dtype=torch.float32))
+    return strokes
+
+
+def _strokes_from_pt(path: Path):
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds for a corrupt or foreign file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise TorchcalliError(f"{path} is not a readable torch file: {first}") from None
+    if isinstance(data, dict):
+        if "trajectory" not in data:
+            raise TorchcalliError(f"{path} holds a dict without the key 'trajectory'")
+        data = data["trajectory"]
+    if isinstance(data, torch.Tensor) or isinstance(data, (list, tuple)):
+        return data if isinstance(data, torch.Tensor) else list(data)
+    raise TorchcalliError(
+        f"{path} must hold a (S, M, 3) tensor, a list of (M_s, 3) tensors or a dict with "
+        f"'trajectory', got {type(data).__name__}"
+    )
+
+
+def load_trajectory(path: Path):
+    """Strokes from a .json or .pt file: a (S, M, 3) tensor or a list of (M_s, 3) tensors."""
+    if not path.is_file():
+        raise TorchcalliError(f"trajectory file not found: {path}")
+    if path.suffix.lower() == ".json":
+        return _strokes_from_json(path)
+    if path.suffix.lower() == ".pt":
+        return _strokes_from_pt(path)
+    raise TorchcalliError(f"trajectory file must end in .json or .pt, got {path.name}")
+
+
+def _png(ink: torch.Tensor) -> bytes:
+    """(H, W) ink in [0, 1] -> PNG bytes, white paper and dark ink."""
+    import cv2
+
+    gray = np.rint(255.0 * (1.0 - ink.clamp(0, 1).cpu().numpy())).astype(np.uint8)
+    ok, buf = cv2.imencode(".png", gray)
+    if not ok:
+        raise TorchcalliError("could not encode the PNG image")
+    return buf.tobytes()
+
+
+def _strokes_ink(traj, brush, canvas, splat, dip: bool) -> torch.Tensor:
+    if dip:
+        return simulate(traj, brush, canvas, splat=splat)
+    points, lengths = stack_strokes(traj)
+    out, state = [], None
+    for s, m in enumerate(lengths):  # without dipping each stroke starts from the last state
+        one = points[s : s + 1, :m]
+        out.append(simulate(one, brush, canvas, init_state=state, splat=splat))
+        state = brush.footprints(one, state)[1][:, -1]
+    return torch.cat(out)
+
+
+@hydra.main(version_base=None, config_path="../conf", config_name="simulate")
+@user_errors
+def main(cfg: DictConfig) -> None:
+    for key in ("trajectory", "out"):
+        if OmegaConf.is_missing(cfg, key):
+            raise TorchcalliError(
+                f"give {key}=FILE (python scripts/simulate.py trajectory=X out=Y)"
+            )
+    source = Path(to_absolute_path(str(cfg.trajectory)))
+    out = Path(to_absolute_path(str(cfg.out)))
+    if out.suffix.lower() != ".png":
+        raise TorchcalliError(f"out must be a .png file, got {out.name}")
+    if out.is_dir():
+        raise TorchcalliError(f"out is a directory: {out}")
+    device = resolve_device(str(cfg.device))
+    canvas_cfg = CanvasConfig(**OmegaConf.to_container(cfg.canvas, resolve=True))
+    if not (isinstance(canvas_cfg.size_mm, (int, float)) and math.isfinite(canvas_cfg.size_mm)):
+        raise TorchcalliError(f"canvas.size_mm must be a finite number, got {canvas_cfg.size_mm}")
+    canvas = canvas_cfg.canvas()
+    splat = SplatConfig(**OmegaConf.to_container(cfg.splat, resolve=True))
+    brush = as_brush(cfg.brush)
+    traj = load_trajectory(source)
+    traj = traj.to(device) if isinstance(traj, torch.Tensor) else [t.to(device) for t in traj]
+    with torch.no_grad():
+        ink = _strokes_ink(traj, brush, canvas, splat, bool(cfg.dip))
+        character = 1.0 - torch.prod(1.0 - ink, dim=0)  # composite the strokes
+    data = _png(character)
+    try:
+        atomic_write_bytes(out, data)
+    except OSError as exc:
+        raise TorchcalliError(f"cannot write {out}: {exc.strerror or exc}") from None
+    print(f"wrote {out} ({len(ink)} strokes, {canvas.pixels} x {canvas.pixels} px)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,652 @@
+"""Differentiable Gaussian-splat rasteriser: brush marks -> ink.
+
+Every mark (:class:`~torchcalli.footprint.Footprint`) becomes a few anisotropic 2D
+Gaussians ("splats"). Their densities add up over all marks of a problem and the
+ink is ``1 - exp(-density)`` (Beer-Lambert), so overlapping marks saturate
+smoothly instead of exceeding full black.
+
+Outline condition (how amplitudes and sigmas are chosen)
+--------------------------------------------------------
+A splat ``rho(p) = a exp(-q/2)`` with ``q = u^2/sa^2 + v^2/sc^2`` (u along its
+axis, v across) paints ink 0.5 where ``rho = ln 2``, i.e. on the ellipse
+``q = 2 ln(a / ln 2)``. Each splat is given a target outline ellipse with
+semi-axes ``(ra, rc)`` and
+
+- ``sc^2 = (rc / c)^2 + b^2``: the outline is ``c`` sigmas out (``c`` =
+  ``sharpness``), widened by the anti-aliasing filter ``b`` (``blur_mm``), a
+  Gaussian pixel filter whose variance adds;
+- level ``L = rc^2 / (2 sc^2)`` and ``a = ln 2 (exp(L) - 1)``, so the ink = 0.5
+  contour across the axis is ``sc sqrt(2 ln(e^L - 1)) = rc (1 - O(e^-L / L))``:
+  the blur softens the edge without moving it. The ``- 1`` makes ``a -> 0``
+  (with zero slope) as the mark vanishes, so a zero-width mark paints nothing and
+  has zero gradient, and a mark thinner than about a blur width fades to grey, as
+  the area coverage of a sub-pixel mark does;
+- along the axis the same level: ``sa^2 = ra^2 / (2 max(L, 1/2)) + b^2``, so the
+  contour's half-length is ``sqrt(ra^2 + 2 L b^2)``: ``ra`` for long ellipses,
+  about ``b sqrt(2 L)`` for the shortest (the blurred flat end below).
+
+Disc (simple brush, Kwok et al.): one isotropic splat, ``ra = rc = width / 2``
+(``sa = sc``), centred on the root.
+
+Teardrop (dynamic brush, paper Fig. 3, the paper's code: a flat end of width w at
+the root, a parabola ``h(s) = (w/2) sqrt(1 - s/d)`` to a tip at distance d):
+``K`` nested ellipses, all tangent to the flat end. Ellipse ``k`` spans the
+axis from the root to ``lam_k d`` with ``lam_k = k / (K - 1)``; the widest
+ellipse of that length that fits inside the parabola and touches the root has
+half-width ``(w/4) (1 + sqrt(1 - lam_k))``, the mean of the flat end's half-width
+and ``h(lam_k d)`` (minimise ``(1 - lam t) / (4 t (1 - t))`` over ``t``: at
+``t = 1 / (1 + sqrt(1 - lam))``). Ellipse 0 (``lam = 0``) is the flat end itself,
+a line of width w softened by the blur. Each splat is centred one outline
+half-length ``sa * rc / sc`` ahead of the root, so its contour touches the root.
+
+A dense straight run of marks thus paints a band whose ink = 0.5 edge is the
+root ellipses' outline, the flat end's half-width ``w/2``: neighbouring marks add
+density there, which moves the edge out by about ``sc^2 ln(F) / rc`` for F
+overlapping marks (``c`` large keeps this small). Measured at the defaults
+(tests/test_render.py): marks every 1 mm paint a band within 2 % of w for
+w = 2.4 to 8 mm (+7 % at w = 1.5 mm); marks every 0.3 mm, +2 to +7 % for
+w = 3 to 8 mm, +10 % at 2.4 mm. A single teardrop's ink > 0.5 region overlaps
+its outline with IoU 0.76 (w = 2.4 mm) to 0.90 (w = 8 mm).
+
+Fast path and reference
+-----------------------
+:func:`rasterize` evaluates each splat only on the pixels whose centres lie in
+its cut-off box: the bounding box of the ellipse where its density has fallen to
+``cutoff`` (``q = 2 ln(a / cutoff)``); results are scattered into the image.
+:func:`rasterize_dense` evaluates every splat against every pixel (for tests
+only); with ``truncate=True`` it applies the same cut-off boxes and equals the
+fast path, forward and backward (gsplat keeps such a pure-torch reference).
+Dropping the tails changes the density of a pixel by at most ``cutoff`` per
+splat.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+
+import torch
+from torch import Tensor
+
+from torchcalli.canvas import Canvas
+from torchcalli.errors import TorchcalliError
+from torchcalli.footprint import DISC, TEARDROP, Footprint
+
+__all__ = [
+    "SplatConfig",
+    "Splats",
+    "SplatWindows",
+    "footprint_splats",
+    "splat_windows",
+    "splats_per_mark",
+    "window_density",
+    "scatter_pixels",
+    "rasterize",
+    "rasterize_dense",
+    "render_footprint",
+    "SPLAT_PARAMS",
+    "splat_params",
+    "params_splats",
+    "MarkWindows",
+    "mark_windows",
+    "rasterize_jacobian",
+    "ink_from_density",
+    "as_splat_config",
+]
+
+_LN2 = math.log(2.0)
+
+
+@dataclass
+class SplatConfig:
+    """How marks become Gaussians (a Hydra structured config; plain defaults).
+
+    Attributes:
+        teardrop_splats: Gaussians per teardrop mark, K >= 2 (nested ellipses
+            tangent to the flat end). A disc always uses one.
+        sharpness: c, the outline sits c sigmas from a splat's centre before the
+            blur; larger = crisper edges and less widening where marks overlap.
+        blur_mm: sigma in mm of the anti-aliasing filter added to every splat
+            (the default is about a quarter pixel of the 128 px optimisation
+            canvas of a 120 mm box; the ink field is defined in mm, so every
+            raster samples the same field).
+        cutoff: density below which a splat's tail is dropped (sets the size of
+            each splat's window; each dropped tail is < cutoff per pixel).
+    """
+
+    teardrop_splats: int = 4
+    sharpness: float = 5.0
+    blur_mm: float = 0.25
+    cutoff: float = 1e-4
+
+
+def as_splat_config(cfg: SplatConfig | Mapping | None) -> SplatConfig:
+    """A checked :class:`SplatConfig` from itself, a mapping (OmegaConf) or None."""
+    if cfg is None:
+        return SplatConfig()
+    if not isinstance(cfg, SplatConfig):
+        try:
+            items = dict(cfg)
+        except (TypeError, ValueError):
+            raise TorchcalliError(
+                f"splat config must be a SplatConfig or a mapping, got {type(cfg).__name__}"
+            ) from None
+        known = {f.name for f in fields(SplatConfig)}
+        unknown = sorted(set(items) - known)
+        if unknown:
+            raise TorchcalliError(
+                f"unknown splat config key(s) {unknown}: expected some of {sorted(known)}"
+            )
+        cfg = SplatConfig(**items)
+    values = asdict(cfg)
+    k = values["teardrop_splats"]
+    if isinstance(k, bool) or not isinstance(k, int) or k < 2:
+        raise TorchcalliError(f"splat.teardrop_splats must be a whole number >= 2, got {k!r}")
+    for name in ("sharpness", "blur_mm", "cutoff"):
+        v = values[name]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise TorchcalliError(f"splat.{name} must be a finite number > 0, got {v!r}")
+    return cfg
+
+
+@dataclass(frozen=True)
+class Splats:
+    """Anisotropic 2D Gaussians, batch first; splat ``g = i * K + k`` belongs to mark i.
+
+    Attributes:
+        means: (B, G, 2) mm, paper frame.
+        axis: (B, G, 2) unit vector of the first principal axis (along the mark).
+        sigma: (B, G, 2) mm, (along, across) standard deviations.
+        amplitude: (B, G) peak density (dimensionless).
+    """
+
+    means: Tensor
+    axis: Tensor
+    sigma: Tensor
+    amplitude: Tensor
+
+
+def splats_per_mark(shape: str, cfg: SplatConfig) -> int:
+    """K: one splat for a disc, ``cfg.teardrop_splats`` for a teardrop."""
+    return 1 if shape == DISC else int(cfg.teardrop_splats)
+
+
+def _all_true(flags: Tensor) -> bool:
+    """``bool(flags.all())``, or True under torch.func.vmap, where values cannot steer Python
+    (the unbatched call checks them)."""
+    try:
+        return bool(flags.all())
+    except RuntimeError:
+        return True
+
+
+def _check_footprint(fp: Footprint) -> None:
+    if not isinstance(fp, Footprint):
+        raise TorchcalliError(f"expected a Footprint, got {type(fp).__name__}")
+    if fp.shape not in (DISC, TEARDROP):
+        raise TorchcalliError(f"footprint shape must be {DISC!r} or {TEARDROP!r}, got {fp.shape!r}")
+    for name in ("root", "direction", "width", "length"):
+        if not isinstance(getattr(fp, name), Tensor):
+            raise TorchcalliError(f"footprint.{name} must be a tensor")
+    if fp.root.dim() != 3 or fp.root.shape[-1] != 2:
+        raise TorchcalliError(f"footprint.root must be (B, M, 2) mm, got {tuple(fp.root.shape)}")
+    bm = tuple(fp.root.shape[:2])
+    if tuple(fp.direction.shape) != bm + (2,):
+        raise TorchcalliError(
+            f"footprint.direction must be (B, M, 2) = {bm + (2,)}, got {tuple(fp.direction.shape)}"
+        )
+    for name in ("width", "length"):
+        if tuple(getattr(fp, name).shape) != bm:
+            raise TorchcalliError(
+                f"footprint.{name} must be (B, M) = {bm}, got {tuple(getattr(fp, name).shape)}"
+            )
+    for name in ("root", "direction", "width", "length"):
+        t = getattr(fp, name)
+        if not t.is_floating_point():
+            raise TorchcalliError(f"footprint.{name} must be a floating-point tensor")
+        if not _all_true(torch.isfinite(t.detach())):
+            raise TorchcalliError(f"footprint.{name} contains NaN or Inf")
+
+
+def _splats(fp: Footprint, cfg: SplatConfig) -> Splats:
+    """The splat layout of the module docstring, check-free (works under torch.func)."""
+    c, b2 = float(cfg.sharpness), float(cfg.blur_mm) ** 2
+    B, M = fp.width.shape
+    half = torch.relu(fp.width) / 2  # a width <= 0 paints nothing
+    if fp.shape == DISC:
+        var = (half / c) ** 2 + b2
+        level = half**2 / (2 * var)
+        sigma = var.sqrt().unsqueeze(-1).expand(B, M, 2)
+        axis = torch.stack((torch.ones_like(half), torch.zeros_like(half)), dim=-1)
+        return Splats(fp.root, axis, sigma, _LN2 * torch.expm1(level))
+    K = int(cfg.teardrop_splats)
+    dtype, device = fp.width.dtype, fp.width.device
+    lam = torch.arange(K, dtype=dtype, device=device) / (K - 1)  # (K,)
+    drag = torch.relu(fp.length).unsqueeze(-1)  # (B, M, 1)
+    r_along = lam * drag / 2  # (B, M, K) outline half-length of ellipse k
+    r_across = half.unsqueeze(-1) * (1 + torch.sqrt(1 - lam)) / 2  # inscribed half-width
+    var_c = (r_across / c) ** 2 + b2
+    level = r_across**2 / (2 * var_c)
+    var_a = r_along**2 / (2 * level.clamp(min=0.5)) + b2
+    sig_a, sig_c = var_a.sqrt(), var_c.sqrt()
+    # contour half-length along = sa sqrt(2L) = sa rc / sc: the ellipse touches the root
+    ahead = sig_a * r_across / sig_c
+    means = fp.root.unsqueeze(2) + ahead.unsqueeze(-1) * fp.direction.unsqueeze(2)
+    axis = fp.direction.unsqueeze(2).expand(B, M, K, 2)
+    sigma = torch.stack((sig_a, sig_c), dim=-1)
+    return Splats(
+        means.reshape(B, M * K, 2),
+        axis.reshape(B, M * K, 2),
+        sigma.reshape(B, M * K, 2),
+        (_LN2 * torch.expm1(level)).reshape(B, M * K),
+    )
+
+
+def footprint_splats(fp: Footprint, cfg: SplatConfig | None = None) -> Splats:
+    """Turn marks into Gaussians (layout and amplitudes: module docstring).
+
+    Args:
+        fp: marks with (B, M) fields, mm.
+        cfg: splat settings (default :class:`SplatConfig`).
+    Returns:
+        :class:`Splats` with G = M * K splats per problem, K = 1 (disc) or
+        ``cfg.teardrop_splats`` (teardrop); splat ``i * K + k`` belongs to mark i.
+    """
+    _check_footprint(fp)
+    return _splats(fp, as_splat_config(cfg))
+
+
+def _check_splats(splats: Splats) -> None:
+    if not isinstance(splats, Splats):
+        raise TorchcalliError(f"expected Splats, got {type(splats).__name__}")
+    if splats.means.dim() != 3 or splats.means.shape[-1] != 2:
+        raise TorchcalliError(f"splats.means must be (B, G, 2) mm, got {tuple(splats.means.shape)}")
+    bg = tuple(splats.means.shape[:2])
+    for name, shape in (("axis", bg + (2,)), ("sigma", bg + (2,)), ("amplitude", bg)):
+        t = getattr(splats, name)
+        if tuple(t.shape) != shape:
+            raise TorchcalliError(f"splats.{name} must be {shape}, got {tuple(t.shape)}")
+    for name in ("means", "axis", "sigma", "amplitude"):
+        if not _all_true(torch.isfinite(getattr(splats, name).detach())):
+            raise TorchcalliError(f"splats.{name} contains NaN or Inf")
+    if not _all_true(splats.sigma.detach() > 0):
+        raise TorchcalliError("splats.sigma must be > 0 mm")
+    if not _all_true(splats.amplitude.detach() >= 0):
+        raise TorchcalliError("splats.amplitude must be >= 0")
+
+
+def _cutoff_boxes(splats: Splats, cutoff: float, canvas: Canvas) -> Tensor:
+    """Each splat's cut-off box as inclusive pixel index ranges; detached.
+
+    The box bounds the ellipse where the density falls to ``cutoff``
+    (q = 2 ln(a / cutoff)); pixel column i is in it when its centre
+    (i + 1/2) h lies between the box's x limits. Every path (windows, marks,
+    dense reference) uses these integers, so they keep the same pixels.
+
+    Returns:
+        (B, G, 2, 2) long: [..., 0, :] first (column, row), [..., 1, :] last;
+        first > last for an empty box (amplitude <= cutoff).
+    """
+    amp = splats.amplitude.detach()
+    q_cut = (2 * torch.log(amp / cutoff)).clamp(min=0)  # amp = 0 -> a point
+    ax, ay = splats.axis.detach().unbind(-1)
+    sa, sc = splats.sigma.detach().unbind(-1)
+    ex = torch.sqrt(q_cut * ((sa * ax) ** 2 + (sc * ay) ** 2))
+    ey = torch.sqrt(q_cut * ((sa * ay) ** 2 + (sc * ax) ** 2))
+    ext = torch.stack((ex, ey), dim=-1)
+    means = splats.means.detach()
+    h = canvas.mm_per_px
+    first = torch.ceil((means - ext) / h - 0.5).long()
+    last = torch.floor((means + ext) / h - 0.5).long()
+    empty = (amp <= cutoff).unsqueeze(-1)
+    last = torch.where(empty, first - 1, last)
+    return torch.stack((first, last), dim=-2)
+
+
+def _in_box(index: Tensor, box_first: Tensor, box_last: Tensor, pixels: int) -> Tensor:
+    """index within [first, last] and on the canvas (shapes broadcast)."""
+    return (index >= box_first) & (index <= box_last) & (index >= 0) & (index < pixels)
+
+
+def _density(splats: Splats, dx: Tensor, dy: Tensor) -> Tensor:
+    """a exp(-q/2) at offsets dx, dy (mm) from the means; shapes broadcast with (B, G)."""
+    ax, ay = splats.axis[..., 0], splats.axis[..., 1]
+    sa, sc = splats.sigma[..., 0], splats.sigma[..., 1]
+    amp = splats.amplitude
+    extra = dx.dim() - ax.dim()
+    shape = ax.shape + (1,) * extra
+    ax, ay, sa, sc, amp = (t.reshape(shape) for t in (ax, ay, sa, sc, amp))
+    u = dx * ax + dy * ay
+    v = dy * ax - dx * ay
+    return amp * torch.exp(-0.5 * ((u / sa) ** 2 + (v / sc) ** 2))
+
+
+@dataclass(frozen=True)
+class SplatWindows:
+    """Where each splat is evaluated: a (Py, Px) block of pixels around its mean.
+
+    Attributes:
+        ix: (B, G, Px) long pixel columns; iy: (B, G, Py) long pixel rows.
+        mask: (B, G, Py, Px) bool, pixel centre inside the splat's cut-off box
+            and on the canvas.
+        index: (B, G, Py, Px) long flat pixel index ``b*H*W + row*W + col`` of the
+            image batch, ``B*H*W`` (one past the end) where ``mask`` is False.
+    """
+
+    ix: Tensor
+    iy: Tensor
+    mask: Tensor
+    index: Tensor
+
+
+def _pixel_span(first: Tensor, last: Tensor, canvas: Canvas) -> tuple[Tensor, Tensor]:
+    """Pixel columns (..., Px) and rows (..., Py) covering index ranges (..., 2) on the canvas.
+
+    One block size for all (the largest range clipped to the canvas, read once
+    from the data).
+    """
+    first = first.clamp(min=0)
+    size = (last.clamp(max=canvas.pixels - 1) - first + 1).clamp(min=1)
+    sx, sy = (int(v) for v in size.reshape(-1, 2).amax(dim=0).tolist()) if size.numel() else (1, 1)
+    ix = first[..., :1] + torch.arange(sx, device=first.device)
+    iy = first[..., 1:] + torch.arange(sy, device=first.device)
+    return ix, iy
+
+
+def splat_windows(splats: Splats, canvas: Canvas, cfg: SplatConfig | None = None) -> SplatWindows:
+    """Per-splat pixel windows (detached; their placement has zero derivative).
+
+    Args:
+        splats: (B, G) splats.
+        canvas: the raster.
+        cfg: splat settings (``cutoff``).
+    Returns:
+        :class:`SplatWindows`, sized by the largest cut-off box of the batch.
+    """
+    cfg = as_splat_config(cfg)
+    H, W = canvas.shape
+    B = splats.amplitude.shape[0]
+    box = _cutoff_boxes(splats, cfg.cutoff, canvas)  # (B, G, 2, 2)
+    first, last = box[..., 0, :], box[..., 1, :]
+    ix, iy = _pixel_span(first, last, canvas)  # (B, G, Px), (B, G, Py)
+    in_x = _in_box(ix, first[..., :1], last[..., :1], W)
+    in_y = _in_box(iy, first[..., 1:], last[..., 1:], H)
+    mask = in_y.unsqueeze(-1) & in_x.unsqueeze(-2)
+    b = torch.arange(B, device=ix.device).view(B, 1, 1, 1)
+    flat = b * (H * W) + iy.unsqueeze(-1) * W + ix.unsqueeze(-2)
+    index = torch.where(mask, flat, torch.full_like(flat, B * H * W))
+    return SplatWindows(ix, iy, mask, index)
+
+
+def window_density(splats: Splats, windows: SplatWindows, canvas: Canvas) -> Tensor:
+    """Each splat's density on its window, zero outside its box.
+
+    Args:
+        splats: (B, G) splats.
+        windows: from :func:`splat_windows` for the same splats.
+        canvas: the raster.
+    Returns:
+        (B, G, Py, Px) density; differentiable in the splat parameters.
+    """
+    h = canvas.mm_per_px
+    dtype = splats.means.dtype
+    dx = (windows.ix.to(dtype) + 0.5) * h - splats.means[..., :1]  # (B, G, Px)
+    dy = (windows.iy.to(dtype) + 0.5) * h - splats.means[..., 1:]  # (B, G, Py)
+    rho = _density(splats, dx.unsqueeze(-2), dy.unsqueeze(-1))
+    return torch.where(windows.mask, rho, torch.zeros_like(rho))
+
+
+def scatter_pixels(values: Tensor, windows: SplatWindows, canvas: Canvas) -> Tensor:
+    """Sum window values into images.
+
+    Args:
+        values: (B, G, Py, Px, *rest) per window pixel.
+        windows: the matching :class:`SplatWindows`.
+        canvas: the raster.
+    Returns:
+        (B, H*W, *rest) sums over all splats touching each pixel.
+    """
+    B = windows.index.shape[0]
+    H, W = canvas.shape
+    rest = values.shape[4:]
+    src = values.reshape((-1,) + rest)
+    out = values.new_zeros((B * H * W + 1,) + rest).index_add(0, windows.index.reshape(-1), src)
+    return out[:-1].reshape((B, H * W) + rest)
+
+
+#: splat parameters in the order of :func:`splat_params`: mean x, y, axis x, y,
+#: sigma along, across, amplitude
+SPLAT_PARAMS = 7
+
+
+def splat_params(splats: Splats) -> Tensor:
+    """(B, G, 7) mean x, y (mm), axis x, y, sigma along, across (mm), amplitude."""
+    return torch.cat(
+        (splats.means, splats.axis, splats.sigma, splats.amplitude.unsqueeze(-1)), dim=-1
+    )
+
+
+def params_splats(params: Tensor) -> Splats:
+    """Inverse of :func:`splat_params`: (B, G, 7) -> :class:`Splats`."""
+    return Splats(params[..., 0:2], params[..., 2:4], params[..., 4:6], params[..., 6])
+
+
+@dataclass(frozen=True)
+class MarkWindows:
+    """One (Py, Px) block of pixels per mark, shared by its K splats.
+
+    Attributes:
+        ix: (B, M, Px) long pixel columns; iy: (B, M, Py) long pixel rows.
+        mask: (B, M, K, Py, Px) bool, pixel centre inside splat k's cut-off box
+            (the same rule as :func:`splat_windows`) and on the canvas.
+        index: (B, M, Py, Px) long flat pixel index ``b*H*W + row*W + col``,
+            ``B*H*W`` (one past the end) off the canvas.
+    """
+
+    ix: Tensor
+    iy: Tensor
+    mask: Tensor
+    index: Tensor
+
+
+def mark_windows(
+    splats: Splats, per_mark: int, canvas: Canvas, cfg: SplatConfig | None = None
+) -> MarkWindows:
+    """Windows covering all cut-off boxes of each mark's K splats (detached).
+
+    Args:
+        splats: (B, G = M K) splats, splat ``i K + k`` of mark i.
+        per_mark: K.
+        canvas: the raster.
+        cfg: splat settings (``cutoff``).
+    Returns:
+        :class:`MarkWindows`, sized by the largest mark of the batch.
+    """
+    cfg = as_splat_config(cfg)
+    H, W = canvas.shape
+    B, G = splats.amplitude.shape
+    M, K = G // per_mark, per_mark
+    device = splats.means.device
+    box = _cutoff_boxes(splats, cfg.cutoff, canvas).reshape(B, M, K, 2, 2)
+    first, last = box[..., 0, :], box[..., 1, :]  # (B, M, K, 2)
+    # one block per mark covering the union of its splats' boxes
+    ix, iy = _pixel_span(first.amin(dim=2), last.amax(dim=2), canvas)  # (B, M, Px), (B, M, Py)
+    in_x = _in_box(ix.unsqueeze(2), first[..., :1], last[..., :1], W)  # (B, M, K, Px)
+    in_y = _in_box(iy.unsqueeze(2), first[..., 1:], last[..., 1:], H)
+    mask = in_y.unsqueeze(-1) & in_x.unsqueeze(-2)
+    on_x, on_y = (ix >= 0) & (ix < W), (iy >= 0) & (iy < H)
+    b = torch.arange(B, device=device).view(B, 1, 1, 1)
+    flat = b * (H * W) + iy.unsqueeze(-1) * W + ix.unsqueeze(-2)
+    on = on_y.unsqueeze(-1) & on_x.unsqueeze(-2)
+    index = torch.where(on, flat, torch.full_like(flat, B * H * W))
+    return MarkWindows(ix, iy, mask, index)
+
+
+def _density_partials(splats: Splats, windows: MarkWindows, canvas: Canvas):
+    """Density (B, M, K, Py, Px) and its partials (B, M, K, Py, Px, 7) in the splat parameters.
+
+    rho = a e, e = exp(-q/2), q = u^2/sa^2 + v^2/sc^2, u = dx ax + dy ay,
+    v = dy ax - dx ay, (dx, dy) = pixel centre - mean; with U = u/sa^2, V = v/sc^2:
+    d/dmx = rho (U ax - V ay), d/dmy = rho (U ay + V ax), d/dax = -rho (U dx + V dy),
+    d/day = -rho (U dy - V dx), d/dsa = rho U u / sa, d/dsc = rho V v / sc, d/da = e.
+    """
+    h = canvas.mm_per_px
+    B, M, K, Py, Px = windows.mask.shape
+    dtype = splats.means.dtype
+
+    def per(t: Tensor) -> Tensor:  # (B, G) -> (B, M, K, 1, 1)
+        return t.reshape(B, M, K, 1, 1)
+
+    mx, my = per(splats.means[..., 0]), per(splats.means[..., 1])
+    ax, ay = per(splats.axis[..., 0]), per(splats.axis[..., 1])
+    sa, sc = per(splats.sigma[..., 0]), per(splats.sigma[..., 1])
+    amp = per(splats.amplitude)
+    px = ((windows.ix.to(dtype) + 0.5) * h).reshape(B, M, 1, 1, Px)
+    py = ((windows.iy.to(dtype) + 0.5) * h).reshape(B, M, 1, Py, 1)
+    dx, dy = px - mx, py - my
+    u = dx * ax + dy * ay
+    v = dy * ax - dx * ay
+    big_u, big_v = u / sa**2, v / sc**2
+    e = torch.exp(-0.5 * (u * big_u + v * big_v))
+    e = torch.where(windows.mask, e, torch.zeros_like(e))
+    rho = amp * e
+    partials = torch.stack(
+        (
+            rho * (big_u * ax - big_v * ay),
+            rho * (big_u * ay + big_v * ax),
+            -rho * (big_u * dx + big_v * dy),
+            -rho * (big_u * dy - big_v * dx),
+            rho * big_u * u / sa,
+            rho * big_v * v / sc,
+            e,
+        ),
+        dim=-1,
+    )
+    return rho, partials
+
+
+def rasterize_jacobian(
+    splats: Splats,
+    tangents: Tensor,
+    per_mark: int,
+    canvas: Canvas,
+    cfg: SplatConfig | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Ink and its Jacobian, given the splats' Jacobian in some parameters.
+
+    Each mark's K splats are evaluated on one window; the chain rule
+    ``dD/dx = sum_k sum_p d rho_k / d s_p  d s_p / dx`` is one batched matmul
+    per mark (inner size 7 K), scattered into the pixels the window covers.
+
+    Args:
+        splats: (B, G = M K) splats.
+        tangents: (B, G, 7, C) d :func:`splat_params` / d parameters.
+        per_mark: K, splats per mark.
+        canvas: the raster.
+        cfg: splat settings (``cutoff``).
+    Returns:
+        ink (B, H, W), equal to :func:`rasterize` up to rounding, and
+        J (B, H*W, C) = d ink / d parameters. No autograd graph.
+    """
+    cfg = as_splat_config(cfg)
+    H, W = canvas.shape
+    B, G = splats.amplitude.shape
+    C = tangents.shape[-1]
+    with torch.no_grad():
+        windows = mark_windows(splats, per_mark, canvas, cfg)
+        _, M, K, Py, Px = windows.mask.shape
+        rho, partials = _density_partials(splats, windows, canvas)
+        lhs = partials.permute(0, 1, 3, 4, 2, 5).reshape(B * M, Py * Px, K * SPLAT_PARAMS)
+        rhs = tangents.reshape(B * M, K * SPLAT_PARAMS, C)
+        d_win = torch.bmm(lhs, rhs)  # (B M, Py Px, C)
+        index = windows.index.reshape(-1)
+        density = rho.new_zeros(B * H * W + 1).index_add(0, index, rho.sum(dim=2).reshape(-1))
+        # d ink = exp(-D) dD, applied on the windows (fewer entries than the image)
+        d_win = d_win.reshape(-1, C) * torch.exp(-density[index]).unsqueeze(-1)
+        jac = d_win.new_zeros(B * H * W + 1, C).index_add(0, index, d_win)
+        ink = ink_from_density(density[:-1]).reshape(B, H, W)
+        return ink, jac[:-1].reshape(B, H * W, C)
+
+
+def ink_from_density(density: Tensor) -> Tensor:
+    """Beer-Lambert: ink = 1 - exp(-density), in [0, 1] (exactly 1 once saturated)."""
+    return -torch.expm1(-density)
+
+
+def _rasterize(splats: Splats, canvas: Canvas, cfg: SplatConfig) -> Tensor:
+    windows = splat_windows(splats, canvas, cfg)
+    density = scatter_pixels(window_density(splats, windows, canvas), windows, canvas)
+    B = splats.amplitude.shape[0]
+    return ink_from_density(density.reshape((B,) + canvas.shape))
+
+
+def rasterize(splats: Splats, canvas: Canvas, cfg: SplatConfig | None = None) -> Tensor:
+    """Windowed rasteriser: each splat touches only the pixels near its mean.
+
+    Args:
+        splats: (B, G) splats, mm.
+        canvas: the raster (H = W = ``canvas.pixels``).
+        cfg: splat settings (``cutoff`` sizes the windows).
+    Returns:
+        (B, H, W) ink in [0, 1], differentiable in every splat parameter (not
+        under torch.func transforms: the window size is read once from the data).
+    """
+    _check_splats(splats)
+    if not isinstance(canvas, Canvas):
+        raise TorchcalliError(f"canvas must be a Canvas, got {type(canvas).__name__}")
+    return _rasterize(splats, canvas, as_splat_config(cfg))
+
+
+def rasterize_dense(
+    splats: Splats,
+    canvas: Canvas,
+    cfg: SplatConfig | None = None,
+    *,
+    truncate: bool = True,
+) -> Tensor:
+    """Reference rasteriser for tests: every splat against every pixel.
+
+    Args:
+        splats: (B, G) splats, mm.
+        canvas: the raster.
+        cfg: splat settings.
+        truncate: apply the same cut-off boxes as :func:`rasterize` (then both
+            agree to rounding); False keeps every tail.
+    Returns:
+        (B, H, W) ink; works under torch.func transforms (jacfwd, vmap).
+    """
+    cfg = as_splat_config(cfg)
+    centers = canvas.pixel_centers(splats.means.device, splats.means.dtype)  # (H, W, 2)
+    px = centers[..., 0].reshape(1, 1, -1)
+    py = centers[..., 1].reshape(1, 1, -1)
+    dx = px - splats.means[..., :1]  # (B, G, H*W)
+    dy = py - splats.means[..., 1:]
+    rho = _density(splats, dx, dy)
+    if truncate:
+        box = _cutoff_boxes(splats, cfg.cutoff, canvas)  # (B, G, 2, 2)
+        first, last = box[..., 0, :].unsqueeze(-2), box[..., 1, :].unsqueeze(-2)
+        idx = torch.arange(canvas.pixels, device=splats.means.device)
+        in_x = _in_box(idx, first[..., 0], last[..., 0], canvas.pixels)  # (B, G, W)
+        in_y = _in_box(idx, first[..., 1], last[..., 1], canvas.pixels)  # (B, G, H)
+        inside = (in_y.unsqueeze(-1) & in_x.unsqueeze(-2)).flatten(-2)
+        rho = torch.where(inside, rho, torch.zeros_like(rho))
+    B = splats.amplitude.shape[0]
+    return ink_from_density(rho.sum(dim=1).reshape((B,) + canvas.shape))
+
+
+def render_footprint(fp: Footprint, canvas: Canvas, cfg: SplatConfig | None = None) -> Tensor:
+    """Marks -> ink: :func:`footprint_splats` then :func:`rasterize`.
+
+    Args:
+        fp: marks with (B, M) fields, mm.
+        canvas: the raster.
+        cfg: splat settings.
+    Returns:
+        (B, H, W) ink in [0, 1].
+    """
+    _check_footprint(fp)
+    if not isinstance(canvas, Canvas):
+        raise TorchcalliError(f"canvas must be a Canvas, got {type(canvas).__name__}")
+    cfg = as_splat_config(cfg)
+    return _rasterize(_splats(fp, cfg), canvas, cfg)

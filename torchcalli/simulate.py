@@ -1,0 +1,269 @@
+"""The virtual brush simulation V(X) of the paper (section V-D): trajectories -> ink.
+
+``simulate`` draws commanded trajectories with a brush and returns one image per
+stroke; ``render_points`` is the same for a batch of problems, the objective's
+forward pass; ``render_jacobian`` adds the Jacobian of the image with respect to
+the CGL node values, built by the chain rule through the narrow waist between
+the brush and the pixels: six footprint numbers per sample (root, direction,
+width, length; :mod:`torchcalli.footprint`).
+
+Jacobian (``render_jacobian``)::
+
+    nodes X (B, 3, N+1) --B_N--> points (B, M, 3) --brush--> marks (B, M, 6)
+        --layout--> splats s (B, G = M K, 7) --windows--> density rho --scatter-->
+        D (B, H*W) --> ink I = 1 - exp(-D)
+
+1. ``ds/dX`` (B, G, 7, 3(N+1)): forward mode through the brush and the splat
+   layout (torch.func.jvp, vmapped over the 3(N+1) unit tangents; every problem
+   is perturbed at once, as problems are independent), so the brush's time
+   recurrence runs once, on batched tangents. The waist is small: 6 footprint
+   numbers, 7 K splat numbers per sample.
+2. ``d rho / ds`` in closed form on each mark's window (a few dozen pixels per
+   splat; :func:`torchcalli.render.rasterize_jacobian`).
+3. ``dD/dX = sum_s d rho/ds ds/dX`` as one batched matmul per mark, scattered
+   into the window's pixels, and ``dI/dX = exp(-D) dD/dX``.
+
+Nothing of size H*W is formed per splat; the reference (torch.func.jacfwd of the
+whole composition with the dense rasteriser) is kept in the tests.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+from torch.func import jvp, vmap
+
+from torchcalli.brush import build_brush
+from torchcalli.brush.config import DynamicBrushConfig
+from torchcalli.canvas import Canvas
+from torchcalli.errors import TorchcalliError
+from torchcalli.footprint import Footprint
+from torchcalli.render import (
+    SplatConfig,
+    _splats,
+    as_splat_config,
+    params_splats,
+    rasterize_jacobian,
+    render_footprint,
+    splat_params,
+)
+from torchcalli.traj import OrderBatch
+
+__all__ = ["simulate", "render_points", "render_jacobian", "as_brush", "stack_strokes"]
+
+
+def as_brush(brush: object = None):
+    """A brush object from itself, a brush config (dataclass, DictConfig, dict) or None.
+
+    None gives the dynamic brush with its default (calibrated) config.
+    """
+    if brush is None:
+        return build_brush(DynamicBrushConfig())
+    if callable(getattr(brush, "footprints", None)):
+        return brush
+    return build_brush(brush)
+
+
+def _as_canvas(canvas: Canvas | None) -> Canvas:
+    if canvas is None:
+        return Canvas()
+    if not isinstance(canvas, Canvas):
+        raise TorchcalliError(f"canvas must be a torchcalli Canvas, got {type(canvas).__name__}")
+    return canvas
+
+
+def _check_points(points: Tensor, what: str = "points") -> None:
+    if not isinstance(points, Tensor):
+        raise TorchcalliError(f"{what} must be a (B, M, 3) tensor of mm, got {type(points)}")
+    if points.dim() != 3 or points.shape[-1] != 3:
+        raise TorchcalliError(f"{what} must have shape (B, M, 3) mm, got {tuple(points.shape)}")
+    if points.shape[0] == 0 or points.shape[1] < 2:
+        raise TorchcalliError(
+            f"{what} need at least one stroke of at least 2 samples, got {tuple(points.shape)}"
+        )
+    if not points.is_floating_point():
+        raise TorchcalliError(f"{what} must be floating point mm, got {points.dtype}")
+    if not bool(torch.isfinite(points.detach()).all()):
+        raise TorchcalliError(f"{what} contain NaN or infinite values")
+
+
+def stack_strokes(trajectory: Tensor | Sequence[Tensor]) -> tuple[Tensor, list[int]]:
+    """Check strokes and pad them to one tensor.
+
+    Args:
+        trajectory: (S, M, 3) mm, or a list of S tensors (M_s, 3) mm of any lengths
+            M_s >= 2.
+    Returns:
+        (S, max M_s, 3) mm, each stroke padded by repeating its last sample, and the
+        S lengths M_s.
+    """
+    if isinstance(trajectory, Tensor):
+        _check_points(trajectory, "trajectory")
+        return trajectory, [trajectory.shape[1]] * trajectory.shape[0]
+    if not isinstance(trajectory, (list, tuple)):
+        raise TorchcalliError(
+            "trajectory must be a (S, M, 3) tensor of mm or a list of (M_s, 3) tensors, "
+            f"got {type(trajectory).__name__}"
+        )
+    if not trajectory:
+        raise TorchcalliError("trajectory is empty: give at least one stroke")
+    for s, stroke in enumerate(trajectory):
+        if not isinstance(stroke, Tensor):
+            raise TorchcalliError(
+                f"stroke {s} must be a (M, 3) tensor of mm, got {type(stroke).__name__}"
+            )
+        if stroke.dim() != 2 or stroke.shape[-1] != 3:
+            raise TorchcalliError(
+                f"stroke {s} must have shape (M, 3) mm, got {tuple(stroke.shape)}"
+            )
+        if stroke.shape[0] < 2:
+            raise TorchcalliError(f"stroke {s} needs at least 2 samples, got {stroke.shape[0]}")
+        if not stroke.is_floating_point():
+            raise TorchcalliError(f"stroke {s} must be floating point mm, got {stroke.dtype}")
+        if not bool(torch.isfinite(stroke.detach()).all()):
+            raise TorchcalliError(f"stroke {s} contains NaN or infinite values")
+        if stroke.device != trajectory[0].device:
+            raise TorchcalliError(
+                f"stroke {s} is on {stroke.device}, stroke 0 on {trajectory[0].device}: "
+                "put all strokes on one device"
+            )
+    dtype = trajectory[0].dtype
+    lengths = [int(t.shape[0]) for t in trajectory]
+    m = max(lengths)
+    padded = [
+        torch.cat((t.to(dtype), t[-1:].to(dtype).expand(m - len(t), 3))) if len(t) < m else t
+        for t in trajectory
+    ]
+    return torch.stack([t.to(dtype) for t in padded]), lengths
+
+
+def render_points(
+    points: Tensor,
+    brush: object = None,
+    canvas: Canvas | None = None,
+    init_state: Tensor | None = None,
+    splat: SplatConfig | None = None,
+) -> Tensor:
+    """Draw a batch of dense trajectories: the objective's V (paper eq. (17)).
+
+    Args:
+        points: (B, M, 3) mm commanded handle positions (z = press depth).
+        brush: a brush, a brush config, or None (dynamic brush, default config).
+        canvas: the raster (default :class:`Canvas`: 120 mm on 128 px).
+        init_state: (B, 7) brush states to start from, or None (freshly dipped).
+        splat: rasteriser settings (default :class:`SplatConfig`).
+    Returns:
+        (B, H, W) ink in [0, 1], differentiable in ``points``.
+    """
+    _check_points(points)
+    brush = as_brush(brush)
+    fp, _ = brush.footprints(points, init_state)
+    return render_footprint(fp, _as_canvas(canvas), splat)
+
+
+def simulate(
+    trajectory: Tensor | Sequence[Tensor],
+    brush: object = None,
+    canvas: Canvas | None = None,
+    init_state: Tensor | None = None,
+    splat: SplatConfig | None = None,
+) -> Tensor:
+    """Draw strokes with a virtual brush, one image per stroke.
+
+    Args:
+        trajectory: commanded dense trajectory, paper frame, mm: (S, M, 3), or a
+            list of S tensors (M_s, 3) of different lengths.
+        brush: a brush object, a brush config (SimpleBrushConfig,
+            DynamicBrushConfig, or a mapping with ``kind``), or None (the dynamic
+            brush with its default config).
+        canvas: the raster (default :class:`Canvas`: 120 mm on 128 px).
+        init_state: (S, 7) brush state at the start of each stroke, or None
+            (every stroke freshly dipped). Pass ``states[:, -1]`` of a previous
+            stroke from ``brush.footprints`` to write without dipping.
+        splat: rasteriser settings (default :class:`SplatConfig`).
+    Returns:
+        (S, H, W) ink in [0, 1], differentiable in the trajectory. Composite a
+        character with ``1 - prod(1 - ink, dim=0)``.
+    """
+    points, lengths = stack_strokes(trajectory)
+    brush = as_brush(brush)
+    canvas = _as_canvas(canvas)
+    fp, _ = brush.footprints(points, init_state)
+    if min(lengths) < points.shape[1]:
+        # the padding repeats the last sample after the stroke's end: the brush's
+        # recurrence is causal, so real samples are unchanged; padded marks paint nothing
+        valid = torch.arange(points.shape[1], device=points.device) < torch.tensor(
+            lengths, device=points.device
+        ).unsqueeze(1)
+        width = torch.where(valid, fp.width, torch.zeros_like(fp.width))
+        fp = Footprint(fp.shape, fp.root, fp.direction, width, fp.length)
+    return render_footprint(fp, canvas, splat)
+
+
+def _check_nodes(nodes: Tensor, batch: OrderBatch) -> None:
+    if not isinstance(batch, OrderBatch):
+        raise TorchcalliError(f"batch must be a torchcalli.traj.OrderBatch, got {type(batch)}")
+    if not isinstance(nodes, Tensor):
+        raise TorchcalliError(f"nodes must be a (B, 3, Nmax+1) tensor of mm, got {type(nodes)}")
+    b, _, k = batch.matrix.shape
+    if tuple(nodes.shape) != (b, 3, k):
+        raise TorchcalliError(
+            f"nodes must have shape (B, 3, Nmax+1) = ({b}, 3, {k}) to match the order batch, "
+            f"got {tuple(nodes.shape)}"
+        )
+    if not nodes.is_floating_point():
+        raise TorchcalliError(f"nodes must be floating point mm, got {nodes.dtype}")
+    if not bool(torch.isfinite(nodes.detach()).all()):
+        raise TorchcalliError("nodes contain NaN or infinite values")
+
+
+def render_jacobian(
+    nodes: Tensor,
+    batch: OrderBatch,
+    brush: object = None,
+    canvas: Canvas | None = None,
+    init_state: Tensor | None = None,
+    splat: SplatConfig | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Images and their Jacobian with respect to the node values (module docstring).
+
+    Args:
+        nodes: (B, 3, Nmax+1) mm CGL node values (padded entries ignored).
+        batch: the problems' :class:`~torchcalli.traj.OrderBatch` (M samples).
+        brush: a brush, a brush config, or None (dynamic brush, default config).
+        canvas: the raster (default :class:`Canvas`).
+        init_state: (B, 7) start states, or None (freshly dipped); held constant.
+        splat: rasteriser settings.
+    Returns:
+        images (B, H, W) ink, equal to ``render_points(batch.dense(nodes), ...)``,
+        and J (B, H*W, 3*(Nmax+1)): d images.reshape(B, H*W) / d
+        nodes.reshape(B, 3*(Nmax+1)); columns of padded nodes are zero.
+        Neither carries an autograd graph.
+    """
+    _check_nodes(nodes, batch)
+    brush = as_brush(brush)
+    canvas = _as_canvas(canvas)
+    cfg = as_splat_config(splat)
+    b, _, n1 = nodes.shape
+    cols = 3 * n1
+    matrix = batch.matrix.to(dtype=nodes.dtype, device=nodes.device)
+    nodes = nodes.detach()
+    m = matrix.shape[1]
+
+    def params(x: Tensor) -> Tensor:  # (B, 3, N+1) -> (B, G, 7) splat parameters
+        fp, _ = brush.footprints(torch.einsum("bmk,bck->bmc", matrix, x), init_state)
+        return splat_params(_splats(fp, cfg))
+
+    eye = torch.eye(cols, dtype=nodes.dtype, device=nodes.device).reshape(cols, 1, 3, n1)
+    with torch.no_grad():
+        _check_points(torch.einsum("bmk,bck->bmc", matrix, nodes))
+        # 1.-2. d splat parameters / dX by forward mode through the brush and the
+        # splat layout, all problems perturbed at once per unit tangent
+        p_all, dp = vmap(lambda t: jvp(params, (nodes,), (t.expand(b, 3, n1),)))(eye)
+    splats = params_splats(p_all[0])
+    per_mark = splats.amplitude.shape[1] // m
+    # 3. closed-form window partials, chain rule per mark, scatter into pixels
+    images, jac = rasterize_jacobian(splats, dp.permute(1, 2, 3, 0), per_mark, canvas, cfg)
+    return images.reshape((b,) + canvas.shape), jac
