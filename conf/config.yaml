@@ -2,6 +2,8 @@
 # Every key is checked against torchcalli.config.AppConfig when Hydra composes.
 defaults:
   - config_schema
+  - brush: dynamic    # dynamic (the paper's) or simple; brush=calibrated after calibrate.py
+  - robot: panda
   - _self_
 
 char: 思            # the character itself, U+601D, or hex 601d

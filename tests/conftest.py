@@ -7,6 +7,11 @@ from pathlib import Path
 import pytest
 import torch
 
+from torchcalli.config import register_configs
+
+# conf/ refers to the dataclass schemas (e.g. brush/dynamic_schema) in ConfigStore
+register_configs()
+
 #: The authors' measurements and scans, beside the checkout (never copied into it).
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "wang2020"
 REPO = Path(__file__).resolve().parents[1]

@@ -8,13 +8,30 @@ The same dataclasses, with their defaults, configure the Python API without Hydr
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
+from omegaconf import MISSING, DictConfig, OmegaConf
 
+from torchcalli.brush.config import DynamicBrushConfig, SimpleBrushConfig
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
+from torchcalli.lm import LMConfig
+from torchcalli.render import SplatConfig
+from torchcalli.robot.config import RobotConfig
+from torchcalli.traj import MAX_ORDER, MIN_ORDER
 
-__all__ = ["CanvasConfig", "DataConfig", "AppConfig", "resolve_device", "register_configs"]
+__all__ = [
+    "CanvasConfig",
+    "DataConfig",
+    "OptimizeConfig",
+    "AppConfig",
+    "to_app_config",
+    "resolve_device",
+    "register_configs",
+]
+
+BRUSHES = {"simple": SimpleBrushConfig, "dynamic": DynamicBrushConfig}
 
 
 @dataclass
@@ -40,14 +57,79 @@ class DataConfig:
 
 
 @dataclass
+class OptimizeConfig:
+    """What is optimised and how the problems are set up (``optimize:``)."""
+
+    enabled: bool = True  # False: write reference and initial images and trajectories only
+    orders: list[int] = field(default_factory=lambda: list(range(MIN_ORDER, MAX_ORDER + 1)))
+    samples: int = 50  # dense samples per stroke while optimising (the paper's code)
+    draw_samples: int = 200  # dense samples of the exported trajectory (the paper's code)
+    z0: float = 2.25  # initial press depth, mm (the paper's code)
+    z_max: float = 12.0  # upper bound on node press depth, mm
+    beta: float = 0.01  # lift-off weight on every node's z^2, per mm^2 (paper eq. (17))
+    beta_end: float = 1.0  # extra weight on the last node's z^2: lift at the stroke's end
+    dip: bool = True  # dip ink between strokes (paper, "Improving the Sim2Real Gap")
+    dtype: str = "float32"  # float32 or float64
+
+
+@dataclass
 class AppConfig:
-    """Top level of ``conf/config.yaml``."""
+    """Top level of ``conf/config.yaml``.
+
+    ``brush`` is a config group (``brush=dynamic`` or ``brush=simple``); from
+    Python it defaults to the dynamic brush.
+    """
 
     char: str = "思"
     device: str = "auto"  # auto, cpu, cuda, cuda:N
     seed: int = 0
+    tensorboard: bool = True  # events under <run dir>/tensorboard
     canvas: CanvasConfig = field(default_factory=CanvasConfig)
     data: DataConfig = field(default_factory=DataConfig)
+    optimize: OptimizeConfig = field(default_factory=OptimizeConfig)
+    solver: LMConfig = field(default_factory=LMConfig)
+    splat: SplatConfig = field(default_factory=SplatConfig)
+    brush: Any = MISSING
+    robot: RobotConfig = field(default_factory=RobotConfig)
+
+    def __post_init__(self) -> None:
+        self.brush = _brush_config(self.brush)
+
+
+def _brush_config(brush: Any) -> SimpleBrushConfig | DynamicBrushConfig:
+    if brush is None or brush is MISSING or brush == MISSING:
+        return DynamicBrushConfig()
+    if isinstance(brush, (SimpleBrushConfig, DynamicBrushConfig)):
+        return brush
+    if isinstance(brush, DictConfig):
+        brush = OmegaConf.to_container(brush, resolve=True)
+    if isinstance(brush, str):
+        brush = {"kind": brush}
+    if not isinstance(brush, dict) or brush.get("kind") not in BRUSHES:
+        kind = brush.get("kind") if isinstance(brush, dict) else brush
+        raise TorchcalliError(f"unknown brush {kind!r}: use brush=dynamic or brush=simple")
+    schema = OmegaConf.structured(BRUSHES[brush["kind"]])
+    try:
+        return OmegaConf.to_object(OmegaConf.merge(schema, brush))
+    except Exception as exc:  # omegaconf's ValidationError / ConfigKeyError
+        raise TorchcalliError(f"bad brush config: {str(exc).splitlines()[0]}") from None
+
+
+def to_app_config(cfg: Any = None) -> AppConfig:
+    """An :class:`AppConfig` from None (defaults), itself, a dict or a Hydra config."""
+    if cfg is None:
+        return AppConfig()
+    if isinstance(cfg, AppConfig):
+        return cfg
+    if isinstance(cfg, (dict, DictConfig)):
+        try:
+            merged = OmegaConf.merge(OmegaConf.structured(AppConfig), cfg)
+            return OmegaConf.to_object(merged)
+        except TorchcalliError:
+            raise
+        except Exception as exc:  # omegaconf's ValidationError / ConfigKeyError
+            raise TorchcalliError(f"bad config: {str(exc).splitlines()[0]}") from None
+    raise TorchcalliError(f"cfg must be an AppConfig, a dict or a DictConfig, got {type(cfg)}")
 
 
 def resolve_device(name: str) -> torch.device:
@@ -79,3 +161,6 @@ def register_configs() -> None:
 
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=AppConfig)
+    cs.store(group="brush", name="simple_schema", node=SimpleBrushConfig)
+    cs.store(group="brush", name="dynamic_schema", node=DynamicBrushConfig)
+    cs.store(group="robot", name="panda_schema", node=RobotConfig)

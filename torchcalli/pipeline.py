@@ -3,24 +3,26 @@
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from torch import Tensor
 
-from torchcalli.chars import load_character
-from torchcalli.config import AppConfig, resolve_device
+from torchcalli.config import AppConfig, to_app_config
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write, atomic_write_text
 
-__all__ = ["run", "write_png"]
+__all__ = ["run", "write_png", "ink_to_gray", "overlay", "discard_run_dir"]
+
+log = logging.getLogger("torchcalli")
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
-    """Write an (H, W) or (H, W, 3) uint8 image atomically."""
+    """Write an (H, W) or (H, W, 3) uint8 image (BGR) atomically."""
 
     def _write(p: Path) -> None:
         if not cv2.imwrite(str(p), image):
@@ -29,9 +31,24 @@ def write_png(path: Path, image: np.ndarray) -> None:
     atomic_write(path, _write)
 
 
-def ink_to_gray(ink: torch.Tensor) -> np.ndarray:
-    """(H, W) ink in [0, 1] -> uint8 white paper, dark ink."""
+def ink_to_gray(ink: Tensor) -> np.ndarray:
+    """(H, W) ink in [0, 1] -> uint8 image, white paper and dark ink."""
     return np.round((1.0 - ink.detach().clamp(0, 1).cpu().numpy()) * 255).astype(np.uint8)
+
+
+def overlay(ink: Tensor, reference: Tensor) -> np.ndarray:
+    """The paper's difference picture (Fig. 5, 7), (H, W, 3) uint8 BGR.
+
+    Black where both have ink, green where the simulation has ink the reference
+    lacks, red where it lacks ink the reference has (thresholds at 0.5).
+    """
+    a = (ink > 0.5).cpu().numpy()
+    b = (reference > 0.5).cpu().numpy()
+    out = np.full(a.shape + (3,), 255, dtype=np.uint8)
+    out[a & b] = (0, 0, 0)
+    out[a & ~b] = (0, 170, 0)
+    out[~a & b] = (0, 0, 220)
+    return out
 
 
 def discard_run_dir(out_dir: Path) -> None:
@@ -47,22 +64,104 @@ def discard_run_dir(out_dir: Path) -> None:
         shutil.rmtree(out_dir, ignore_errors=True)
 
 
-def run(cfg: DictConfig | AppConfig, out_dir: Path) -> dict:
-    """Run the main job for ``cfg.char`` and write its outputs into ``out_dir``."""
-    app = OmegaConf.to_object(cfg) if isinstance(cfg, DictConfig) else cfg
+def _trajectory_json(result) -> str:
+    strokes = []
+    for s in range(len(result.orders)):
+        strokes.append(
+            {
+                "order": int(result.orders[s]),
+                "nodes_mm": result.node_list()[s].cpu().tolist(),
+                "t_s": result.times[s].cpu().tolist(),
+                "xyz_mm": result.trajectory[s].cpu().tolist(),
+            }
+        )
+    doc = {
+        "char": result.char,
+        "frame": "paper: origin top-left of the character box, x right, y down, z press depth",
+        "units": {"xyz": "mm", "t": "s"},
+        "strokes": strokes,
+    }
+    return json.dumps(doc, ensure_ascii=False)
+
+
+def _summary_table(metrics: dict) -> str:
+    lines = [f"{'stroke':>6} {'order':>5} {'IoU init':>8} {'IoU opt':>8} {'iters':>5}  stop"]
+    for s, st in enumerate(metrics["strokes"]):
+        lines.append(
+            f"{s + 1:>6} {st['order']:>5} {st['iou_initial']:>8.3f} {st['iou']:>8.3f} "
+            f"{st.get('iterations', 0):>5}  {st.get('stop', '-')}"
+        )
+    i, i5 = metrics["iou"], metrics["iou_512"]
+    lines.append(
+        f"{metrics['char']}: IoU {i['initial']:.3f} -> {i['optimized']:.3f} at 128 px, "
+        f"{i5['initial']:.3f} -> {i5['optimized']:.3f} at 512 px, "
+        f"{metrics['time_s']['total']:.1f} s"
+    )
+    return "\n".join(lines)
+
+
+def run(cfg, out_dir: Path) -> dict:
+    """Run the main job for ``cfg.char`` and write its outputs into ``out_dir``.
+
+    Args:
+        cfg: an :class:`AppConfig` or the Hydra config of the same shape.
+        out_dir: the run directory.
+    Returns:
+        The metrics written to ``metrics.json``.
+    """
+    from torchcalli.optimize import render_result, setup
+
+    out_dir = Path(out_dir)
     try:
-        resolve_device(app.device)
-        app.canvas.canvas()
-        canvas = app.canvas.eval_canvas()
+        app: AppConfig = to_app_config(cfg)
+        su = setup(app)
+        from torchcalli.chars import load_character
+
         character = load_character(app.char, source=app.data.source)
     except TorchcalliError:
         discard_run_dir(out_dir)
         raise
-    masks = character.stroke_masks(canvas)
-    write_png(out_dir / "reference.png", ink_to_gray(character.mask(canvas)))
-    for s in range(len(character)):
-        write_png(out_dir / "strokes" / f"reference_{s + 1:02d}.png", ink_to_gray(masks[s]))
-    summary = {"char": character.char, "codepoint": character.codepoint, "strokes": len(character)}
-    atomic_write_text(out_dir / "metrics.json", json.dumps(summary, ensure_ascii=False, indent=2))
-    print(f"{character.char} ({character.codepoint}): {len(character)} strokes -> {out_dir}")
-    return summary
+    from torch.utils.tensorboard import SummaryWriter
+
+    from torchcalli.optimize import initial_result, optimize_loaded
+
+    writer = SummaryWriter(log_dir=str(out_dir / "tensorboard")) if app.tensorboard else None
+    try:
+        if app.optimize.enabled:
+            result = optimize_loaded([character], su, writer)[0]
+        else:
+            result = initial_result(character, su)
+        images = render_result(result, character, su)
+        _write_outputs(out_dir, result, images)
+        if writer is not None:
+            for name in ("initial", "optimized"):
+                writer.add_image(f"character/{name}", images[name][None], 0, dataformats="CHW")
+            writer.add_image("character/reference", images["reference"][None], 0, dataformats="CHW")
+    finally:
+        if writer is not None:
+            writer.close()
+    metrics = result.metrics
+    if app.robot.enabled:
+        from torchcalli.robot import write_robot_outputs
+
+        metrics["robot"] = write_robot_outputs(list(result.trajectory), app.robot, out_dir / "robot")
+    atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, ensure_ascii=False, indent=2))
+    print(_summary_table(metrics), flush=True)
+    print(f"outputs: {out_dir}", flush=True)
+    return metrics
+
+
+def _write_outputs(out_dir: Path, result, images: dict[str, Tensor]) -> None:
+    """Images at the evaluation resolution, per-stroke images, tensors and JSON."""
+    ref, init, opt = images["reference"], images["initial"], images["optimized"]
+    write_png(out_dir / "reference.png", ink_to_gray(ref))
+    write_png(out_dir / "initial.png", ink_to_gray(init))
+    write_png(out_dir / "optimized.png", ink_to_gray(opt))
+    write_png(out_dir / "overlay_initial.png", overlay(init, ref))
+    write_png(out_dir / "overlay.png", overlay(opt, ref))
+    for s in range(len(result.orders)):
+        for name in ("reference", "initial", "optimized"):
+            img = images[f"{name}_strokes"][s]
+            write_png(out_dir / "strokes" / f"{s + 1:02d}_{name}.png", ink_to_gray(img))
+    result.save(out_dir / "result.pt")
+    atomic_write_text(out_dir / "trajectory.json", _trajectory_json(result))

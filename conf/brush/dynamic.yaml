@@ -1,5 +1,8 @@
 # Dynamic brush (paper section IV-B): torchcalli.brush.DynamicBrushConfig.
 # z and every length in mm; polynomials highest power first, z mm -> mm.
+defaults:
+  - dynamic_schema  # torchcalli.config registers the dataclass schema
+
 kind: dynamic
 width: [1.19034619, -0.320286161]  # Width(z): the authors' fit 1.1903 z - 3.2e-4 (m)
 drag: [0.66453417, 1.03169]  # Drag(z): 0.6645 z + 1.03e-3 (m)

@@ -1,0 +1,156 @@
+"""Character optimisation: batch of all strokes x orders, order choice, Result, errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+import torchcalli as tc
+from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
+from torchcalli.errors import TorchcalliError
+from torchcalli.lm import LMConfig
+from torchcalli.optimize import Result, composite, iou, optimize_character, optimize_characters
+
+
+def small(**opt) -> AppConfig:
+    """A configuration small enough for the test suite: 64 px, orders 3-4, 20 samples."""
+    base = dict(orders=[3, 4], samples=20, draw_samples=40)
+    base.update(opt)
+    return AppConfig(
+        device="cpu",
+        tensorboard=False,
+        canvas=CanvasConfig(pixels=64, eval_pixels=96),
+        optimize=OptimizeConfig(**base),
+        solver=LMConfig(max_iters=8),
+    )
+
+
+def test_iou_and_composite():
+    a = torch.zeros(2, 4, 4)
+    a[0, :2] = 1.0
+    a[1, :, :2] = 1.0
+    assert iou(a[0], a[0]) == 1.0
+    assert iou(a[0], a[1]) == pytest.approx(4 / 12)
+    assert iou(torch.zeros(3, 3), torch.zeros(3, 3)) == 1.0
+    c = composite(a)
+    assert c.shape == (4, 4) and c.sum() == 12
+
+
+@pytest.fixture(scope="module")
+def er():
+    return optimize_character("二", small())
+
+
+def test_result_shapes_and_choice(er: Result):
+    S, n1 = 2, 5
+    assert er.char == "二"
+    assert er.orders.shape == (S,) and set(er.orders.tolist()) <= {3, 4}
+    assert er.nodes.shape == (S, 3, n1) and er.initial_nodes.shape == (S, 3, n1)
+    assert er.trajectory.shape == (S, 40, 3) and er.times.shape == (S, 40)
+    assert er.states.shape == (S, 40, 7)
+    assert er.reference.shape == er.optimized.shape == (S, 64, 64)
+    assert er.problem_stroke.tolist() == [0, 0, 1, 1] and er.problem_order.tolist() == [3, 4] * 2
+    # the chosen order has the smallest final pixel error of its stroke
+    for s, st in enumerate(er.metrics["strokes"]):
+        by_order = {int(k): v for k, v in st["pixel_error_by_order"].items()}
+        assert st["order"] == min(by_order, key=by_order.get) == int(er.orders[s])
+    # padded node columns stay zero; z stays within the bounds
+    for s, n in enumerate(er.orders.tolist()):
+        assert torch.all(er.nodes[s, :, n + 1 :] == 0)
+    assert float(er.nodes[:, 2].min()) >= 0 and float(er.nodes[:, 2].max()) <= 12.0
+    # times start at 0 and grow at the writing speed
+    assert torch.all(er.times[:, 0] == 0) and torch.all(er.times.diff(dim=1) >= 0)
+
+
+def test_optimisation_improves_the_character(er: Result):
+    m = er.metrics
+    assert m["iou"]["optimized"] > m["iou"]["initial"]
+    assert m["pixel_error"]["optimized"] < m["pixel_error"]["initial"]
+    assert set(m["iou_512"]) == {"initial", "optimized"}
+    costs = er.cost
+    assert torch.all(costs[:, -1] <= costs[:, 0] + 1e-6)  # LM never accepts an uphill step
+    assert m["problems"]["count"] == 4
+
+
+def test_result_trajectory_is_what_simulate_takes(er: Result):
+    ink = tc.simulate(er.trajectory, canvas=tc.Canvas(pixels=64))
+    assert ink.shape == (2, 64, 64)
+    # the exported dense trajectory paints what the optimiser saw, up to sampling
+    assert float(iou(composite(ink), composite(er.optimized))) > 0.8
+
+
+def test_result_save_load_roundtrip(er: Result, tmp_path):
+    path = er.save(tmp_path / "r.pt")
+    back = Result.load(path)
+    assert back.char == er.char and torch.equal(back.nodes, er.nodes)
+    assert back.metrics == er.metrics
+    with pytest.raises(TorchcalliError, match="does not exist"):
+        Result.load(tmp_path / "nope.pt")
+    torch.save({"x": torch.zeros(1)}, tmp_path / "other.pt")
+    with pytest.raises(TorchcalliError, match="not a torchcalli result"):
+        Result.load(tmp_path / "other.pt")
+
+
+def test_batch_of_characters_equals_single_runs():
+    # float64: in float32 the batched matmuls round differently with the batch's
+    # shape, and LM's accept/reject decisions amplify 1e-7 into millimetres.
+    cfg = small(dtype="float64")
+    singles = [optimize_character(c, cfg) for c in "一二"]
+    both = optimize_characters(["一", "二"], cfg)
+    assert [r.char for r in both] == ["一", "二"]
+    for single, batched in zip(singles, both):
+        assert torch.equal(single.orders, batched.orders)
+        torch.testing.assert_close(single.nodes, batched.nodes, atol=1e-3, rtol=1e-4)
+
+
+def test_no_dipping_carries_the_brush_state():
+    res = optimize_character("二", small(dip=False))
+    assert res.metrics["dip"] is False
+    # the second stroke starts from the first stroke's final brush state
+    w0 = res.states[1, 0, 3]
+    assert float(w0) > 0.0
+    assert res.metrics["iou"]["optimized"] > res.metrics["iou"]["initial"]
+
+
+def test_simple_brush():
+    cfg = small()
+    cfg.brush = tc.config.SimpleBrushConfig()
+    res = optimize_character("一", cfg)
+    assert res.metrics["brush"] == "simple"
+    assert res.metrics["iou"]["optimized"] > res.metrics["iou"]["initial"]
+
+
+def test_non_converged_batch_is_reported_not_raised():
+    cfg = small()
+    cfg.solver = LMConfig(max_iters=1)
+    res = optimize_character("一", cfg)
+    assert res.metrics["problems"]["stop_reasons"] == {"max_iters": 2}
+    assert all(st["stop"] == "max_iters" for st in res.metrics["strokes"])
+    assert json.dumps(res.metrics)  # plain JSON
+
+
+@pytest.mark.parametrize(
+    "opt, match",
+    [
+        ({"orders": []}, "optimize.orders is empty"),
+        ({"orders": [2, 3]}, "out of range"),
+        ({"orders": [3, 9]}, "out of range"),
+        ({"samples": 1}, "optimize.samples must be >= 2"),
+        ({"draw_samples": 0}, "optimize.draw_samples must be >= 2"),
+        ({"z_max": -1.0}, "optimize.z_max must be > 0"),
+        ({"z0": 20.0}, "outside the bounds"),
+        ({"dtype": "float16"}, "optimize.dtype must be one of"),
+    ],
+)
+def test_bad_settings(opt, match):
+    with pytest.raises(TorchcalliError, match=match):
+        optimize_character("一", small(**opt))
+
+
+def test_missing_device():
+    cfg = small()
+    cfg.device = "cuda:3"
+    with pytest.raises(TorchcalliError, match="not available"):
+        optimize_character("一", cfg)
