@@ -33,7 +33,10 @@ def main(cfg: DictConfig) -> None:
     source = to_absolute_path(measurements)
     out = to_absolute_path(str(cfg.out))
     calibration = fit_brush(load_measurements(source))
-    brush = OmegaConf.to_yaml(OmegaConf.create(asdict(calibration.to_config())))
+    # the same defaults list as conf/brush/dynamic.yaml: validated by the schema
+    brush = "defaults:\n  - dynamic_schema\n\n" + OmegaConf.to_yaml(
+        OmegaConf.create(asdict(calibration.to_config()))
+    )
     header = f"# Dynamic brush calibrated by scripts/calibrate.py from {source}\n" + "".join(
         f"# {line}\n" for line in calibration.summary().splitlines()
     )
