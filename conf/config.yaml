@@ -15,3 +15,20 @@ canvas:
   eval_pixels: 512  # evaluation and exported images
 data:
   source: auto      # auto (embedded, then fetched cache), embedded, cache, or a path
+optimize:
+  enabled: true     # false: reference and initial images and trajectories only
+  orders: [3, 4, 5, 6, 7, 8]
+  samples: 50       # dense samples per stroke while optimising (the paper's code)
+  draw_samples: 200 # dense samples of the exported trajectory
+  z0: 2.25          # initial press depth, mm (the paper's code)
+  z_max: 12.0       # node press depth bound, mm
+  beta: 0.01        # lift-off regulariser on every node's z^2 (paper eq. (17))
+  beta_end: 1.0     # extra weight on the last node: lift at the stroke's end
+  dip: true         # dip ink between strokes: all strokes x orders in one batch
+  dtype: float32
+solver:             # torchcalli.lm.LMConfig
+  max_iters: 40
+  lambda_init: 0.01 # the paper's code: 1e3
+  cost_tol: 1.0e-4
+  step_tol: 1.0e-4
+tensorboard: true   # events under <run dir>/tensorboard

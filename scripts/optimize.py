@@ -12,13 +12,14 @@ from pathlib import Path
 
 from torchcalli.cli import prepare_argv, user_errors
 
-prepare_argv()  # before Hydra parses: char=思 -> char='思'
+CONF = Path(__file__).resolve().parents[1] / "conf"
+prepare_argv(conf_dir=CONF)  # before Hydra parses: char=思 -> char='思'; brush=foo refused
 
-import hydra  # noqa: E402
-from hydra.core.hydra_config import HydraConfig  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
 
-from torchcalli.config import register_configs  # noqa: E402
+from torchcalli.config import register_configs
 
 register_configs()
 

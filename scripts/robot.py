@@ -30,15 +30,15 @@ _QUIET = (
 _given = {arg.split("=")[0] for arg in sys.argv[1:]}
 sys.argv[1:1] = [o for o in _QUIET if o.split("=")[0] not in _given]
 
-import hydra  # noqa: E402
-import torch  # noqa: E402
-from hydra.core.config_store import ConfigStore  # noqa: E402
-from hydra.utils import to_absolute_path  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
+import hydra
+import torch
+from hydra.core.config_store import ConfigStore
+from hydra.utils import to_absolute_path
+from omegaconf import DictConfig
 
-from torchcalli.errors import TorchcalliError  # noqa: E402
-from torchcalli.robot.config import RobotConfig  # noqa: E402
-from torchcalli.robot.export import format_summary, write_robot_outputs  # noqa: E402
+from torchcalli.errors import TorchcalliError
+from torchcalli.robot.config import RobotConfig
+from torchcalli.robot.export import format_summary, write_robot_outputs
 
 
 @dataclass

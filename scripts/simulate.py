@@ -11,10 +11,15 @@ and dark ink. Bad input: one line on stderr, exit code 2, nothing written.
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from torchcalli.cli import prepare_argv, user_errors
+
+prepare_argv(keys=(), conf_dir=Path(__file__).resolve().parents[1] / "conf")  # brush=foo refused
+
 import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import hydra
@@ -24,7 +29,6 @@ from hydra.core.config_store import ConfigStore
 from hydra.utils import to_absolute_path
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from torchcalli.cli import user_errors
 from torchcalli.config import CanvasConfig, register_configs, resolve_device
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write_bytes

@@ -36,7 +36,7 @@ def test_si_has_nine_strokes_in_published_order():
     si = load_character("思")
     published = json.loads(SI_JSON.read_text(encoding="utf-8"))
     assert len(si) == 9 == len(published["strokes"])
-    for stroke, median in zip(si.strokes, published["medians"]):
+    for stroke, median in zip(si.strokes, published["medians"], strict=True):
         np.testing.assert_array_equal(stroke.median, np.asarray(median, dtype=float))
     masks = si.stroke_masks(Canvas(pixels=128))
     assert masks.shape == (9, 128, 128) and masks.dtype == torch.float32
@@ -93,7 +93,7 @@ def test_name_forms(name):
 def test_hydra_reads_hex_as_number():
     # char=4e00 without quotes reaches the code as 4e00 -> a float by Hydra; the
     # command line quotes it first (see test_cli), and plain digits arrive as int.
-    assert parse_name(4E00 and "4e00") == "一"
+    assert parse_name(4e00 and "4e00") == "一"
     assert parse_name(6000) == chr(0x6000)
 
 

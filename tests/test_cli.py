@@ -86,4 +86,4 @@ def test_mistyped_key_fails_at_once(tmp_path):
 
 
 #: Overrides that keep the command-line tests quick (no optimisation).
-FAST: tuple[str, ...] = ()
+FAST: tuple[str, ...] = ("optimize.enabled=false", "tensorboard=false")

@@ -100,7 +100,7 @@ def test_batch_of_characters_equals_single_runs():
     singles = [optimize_character(c, cfg) for c in "一二"]
     both = optimize_characters(["一", "二"], cfg)
     assert [r.char for r in both] == ["一", "二"]
-    for single, batched in zip(singles, both):
+    for single, batched in zip(singles, both, strict=True):
         assert torch.equal(single.orders, batched.orders)
         torch.testing.assert_close(single.nodes, batched.nodes, atol=1e-3, rtol=1e-4)
 

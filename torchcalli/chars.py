@@ -200,8 +200,7 @@ class Character:
         """Median polylines in paper-frame mm, stroke order: a list of (P, 2) float64."""
         canvas = canvas or Canvas()
         return [
-            canvas.glyph_to_mm(torch.as_tensor(s.median, dtype=torch.float64))
-            for s in self.strokes
+            canvas.glyph_to_mm(torch.as_tensor(s.median, dtype=torch.float64)) for s in self.strokes
         ]
 
     def stroke_masks(self, canvas: Canvas | None = None) -> Tensor:
@@ -240,9 +239,7 @@ def _render_masks(character: Character, size_mm: float, pixels: int) -> np.ndarr
             continue
         big = np.zeros(((v1 - v0) * ss, (u1 - u0) * ss), dtype=np.uint8)
         # cv2 puts integer coordinates at pixel centres; our pixel i covers [i, i+1).
-        polys = [
-            np.round(((q - (u0, v0)) * ss - 0.5) * (1 << shift)).astype(np.int32) for q in uv
-        ]
+        polys = [np.round(((q - (u0, v0)) * ss - 0.5) * (1 << shift)).astype(np.int32) for q in uv]
         cv2.fillPoly(big, polys, 255, lineType=cv2.LINE_8, shift=shift)
         small = cv2.resize(big, (u1 - u0, v1 - v0), interpolation=cv2.INTER_AREA)
         out[s, v0:v1, u0:u1] = small.astype(np.float32) / 255.0
@@ -257,11 +254,9 @@ def _character_from_json(char: str, data: object, where: str) -> Character:
     if not isinstance(paths, list) or not isinstance(medians, list) or not paths:
         raise TorchcalliError(f"{where}: 'strokes' and 'medians' must be non-empty lists")
     if len(paths) != len(medians):
-        raise TorchcalliError(
-            f"{where}: {len(paths)} stroke outlines but {len(medians)} medians"
-        )
+        raise TorchcalliError(f"{where}: {len(paths)} stroke outlines but {len(medians)} medians")
     strokes = []
-    for i, (path, median) in enumerate(zip(paths, medians)):
+    for i, (path, median) in enumerate(zip(paths, medians, strict=True)):
         at = f"{where}, stroke {i + 1}"
         if not isinstance(path, str):
             raise TorchcalliError(f"{at}: outline must be an SVG path string")
@@ -351,11 +346,11 @@ def load_character(name: str | int, source: str | os.PathLike | None = None) -> 
                 found = _from_path(char, folder)
                 if found is not None:
                     return found
-        where = {"auto": "the embedded set or the fetched database"}.get(
-            src, f"the {src} database"
-        )
-        hint = _FETCH_HINT if not (cache_dir() / FETCHED_NAME).is_dir() else (
-            "it is not among the 9,574 characters of Make Me a Hanzi"
+        where = {"auto": "the embedded set or the fetched database"}.get(src, f"the {src} database")
+        hint = (
+            _FETCH_HINT
+            if not (cache_dir() / FETCHED_NAME).is_dir()
+            else ("it is not among the 9,574 characters of Make Me a Hanzi")
         )
         raise TorchcalliError(f"character {char} (U+{ord(char):04X}) is not in {where}: {hint}")
     found = _from_path(char, Path(src).expanduser())

@@ -6,6 +6,7 @@ import functools
 import re
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import TypeVar
 
 from torchcalli.errors import TorchcalliError
@@ -41,9 +42,40 @@ def quote_overrides(argv: Sequence[str], keys: Sequence[str] = ("char",)) -> lis
     return out
 
 
-def prepare_argv(keys: Sequence[str] = ("char",)) -> None:
-    """Rewrite ``sys.argv`` in place with :func:`quote_overrides` (call before Hydra)."""
+def check_group_choices(argv: Sequence[str], conf_dir: str | Path) -> None:
+    """Refuse ``group=option`` where ``conf/<group>/<option>.yaml`` does not exist.
+
+    Hydra reports an unknown option with a multi-line message and exit code 1;
+    this names the options there are, on one line.
+    """
+    conf = Path(conf_dir)
+    for arg in argv:
+        m = re.match(r"^(?:\+{0,2})(\w+)=(.*)$", arg, re.S)
+        if not m or not (conf / m.group(1)).is_dir():
+            continue
+        group, value = m.group(1), m.group(2)
+        if _SWEEP.match(value):
+            continue
+        have = sorted(p.stem for p in (conf / group).glob("*.yaml"))
+        for option in (v.strip("'\"") for v in value.split(",")):
+            if option not in have:
+                raise TorchcalliError(
+                    f"no {group} option {option!r} in {conf / group}: use one of {', '.join(have)}"
+                )
+
+
+def prepare_argv(keys: Sequence[str] = ("char",), conf_dir: str | Path | None = None) -> None:
+    """Prepare ``sys.argv`` for Hydra: quote string values, check group options.
+
+    A wrong group option prints one line and exits with code 2.
+    """
     sys.argv[1:] = quote_overrides(sys.argv[1:], keys)
+    if conf_dir is not None:
+        try:
+            check_group_choices(sys.argv[1:], conf_dir)
+        except TorchcalliError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            sys.exit(2)
 
 
 def user_errors(fn: Callable[..., T]) -> Callable[..., T]:

@@ -33,6 +33,10 @@ __all__ = [
 
 BRUSHES = {"simple": SimpleBrushConfig, "dynamic": DynamicBrushConfig}
 
+#: LM settings of the main job: float32 pixel costs settle well before LMConfig's
+#: generic 1e-8 tolerances, and 40 iterations keep optimize.py char=思 near 20 s.
+CHARACTER_SOLVER = {"max_iters": 40, "cost_tol": 1e-4, "step_tol": 1e-4}
+
 
 @dataclass
 class CanvasConfig:
@@ -87,7 +91,7 @@ class AppConfig:
     canvas: CanvasConfig = field(default_factory=CanvasConfig)
     data: DataConfig = field(default_factory=DataConfig)
     optimize: OptimizeConfig = field(default_factory=OptimizeConfig)
-    solver: LMConfig = field(default_factory=LMConfig)
+    solver: LMConfig = field(default_factory=lambda: LMConfig(**CHARACTER_SOLVER))
     splat: SplatConfig = field(default_factory=SplatConfig)
     brush: Any = MISSING
     robot: RobotConfig = field(default_factory=RobotConfig)

@@ -18,7 +18,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -39,6 +39,8 @@ __all__ = [
     "OptimizeConfig",
     "Result",
     "setup",
+    "ProblemSet",
+    "character_problems",
     "optimize_character",
     "optimize_characters",
     "optimize_loaded",
@@ -149,7 +151,9 @@ class Result:
 
     def save(self, path: str | Path) -> Path:
         """Write the result as a ``torch.save`` dict of tensors (atomically)."""
-        data = {k: v.detach().cpu() if isinstance(v, Tensor) else v for k, v in self.to_dict().items()}
+        data = {
+            k: v.detach().cpu() if isinstance(v, Tensor) else v for k, v in self.to_dict().items()
+        }
         return atomic_write(path, lambda p: torch.save(data, p))
 
     @classmethod
@@ -182,7 +186,9 @@ class _Problems:
 
 
 def _take_batch(batch: OrderBatch, index: Tensor) -> OrderBatch:
-    return OrderBatch(orders=batch.orders[index], mask=batch.mask[index], matrix=batch.matrix[index])
+    return OrderBatch(
+        orders=batch.orders[index], mask=batch.mask[index], matrix=batch.matrix[index]
+    )
 
 
 def _build_problems(
@@ -201,7 +207,7 @@ def _build_problems(
     batch = OrderBatch.build(rows_order, opt.samples, dtype=dtype, device=device)
     x0 = torch.zeros(len(rows_order), 3, n_max + 1, dtype=dtype, device=device)
     beta = torch.zeros(len(rows_order), n_max + 1, dtype=dtype, device=device)
-    for b, (s, n) in enumerate(zip(rows_stroke, rows_order)):
+    for b, (s, n) in enumerate(zip(rows_stroke, rows_order, strict=True)):
         x0[b, :, : n + 1] = nodes_from_median(medians[s], n, opt.z0).to(x0)
         beta[b, : n + 1] = opt.beta
         beta[b, n] += opt.beta_end
@@ -273,7 +279,9 @@ class _Progress:
     def __call__(self, it: int, x: Tensor, cost: Tensor, running: Tensor) -> None:
         if self.writer is not None:
             for b in range(len(cost)):
-                tag = f"cost/stroke{int(self.prob.stroke[b]) + 1:02d}/order{int(self.prob.order[b])}"
+                tag = (
+                    f"cost/stroke{int(self.prob.stroke[b]) + 1:02d}/order{int(self.prob.order[b])}"
+                )
                 self.writer.add_scalar(tag, float(cost[b]), it)
         if it % self.every == 0:
             log.info(
@@ -287,20 +295,61 @@ class _Progress:
             )
 
 
-def _solve(prob, brush, canvas, splat, opt, solver, progress):
-    residual, jacobian = _objective(prob, brush, canvas, splat)
-    lower, upper, active = _bounds(prob, opt)
-    x, info = lm.solve(
-        residual,
-        prob.x0,
-        jacobian=jacobian,
-        lower=lower,
-        upper=upper,
-        active=active,
-        cfg=solver,
+@dataclass(frozen=True)
+class ProblemSet:
+    """The (stroke, order) least-squares problems of a character, for any solver.
+
+    Attributes:
+        residual: residual(x (b, P), index (b,) long) -> r (b, R): eq. (17) as
+            residuals, pixel differences then sqrt(beta_k) z_k.
+        jacobian: jacobian(x, index) -> (r (b, R), J (b, R, P)), the fast path.
+        x0: (B, P) initial node values, flattened (B, 3, Nmax+1).
+        lower, upper: (B, P) box bounds (z in [0, z_max]; x, y free).
+        active: (B, P) bool, False at padded nodes.
+        stroke, order: (B,) long, which stroke and order each problem is.
+    """
+
+    residual: Callable
+    jacobian: Callable
+    x0: Tensor
+    lower: Tensor
+    upper: Tensor
+    active: Tensor
+    stroke: Tensor
+    order: Tensor
+
+
+def _problem_set(prob: _Problems, su: Setup) -> ProblemSet:
+    residual, jacobian = _objective(prob, su.brush, su.canvas, su.splat)
+    lower, upper, active = _bounds(prob, su.opt)
+    return ProblemSet(residual, jacobian, prob.x0, lower, upper, active, prob.stroke, prob.order)
+
+
+def character_problems(character: Character, su: Setup) -> ProblemSet:
+    """All strokes x orders of a freshly dipped character as one :class:`ProblemSet`."""
+    prob = _build_problems(
+        character.medians_mm(su.canvas),
+        character.stroke_masks(su.canvas),
+        list(range(len(character))),
+        su.opt,
+        None,
+        su.device,
+    )
+    return _problem_set(prob, su)
+
+
+def _solve(prob: _Problems, su: Setup, progress) -> tuple[Tensor, lm.LMInfo]:
+    ps = _problem_set(prob, su)
+    return lm.solve(
+        ps.residual,
+        ps.x0,
+        jacobian=ps.jacobian,
+        lower=ps.lower,
+        upper=ps.upper,
+        active=ps.active,
+        cfg=su.solver,
         callback=progress,
     )
-    return x, info
 
 
 def _pixel_error(prob: _Problems, x: Tensor, brush, canvas: Canvas, splat: SplatConfig) -> Tensor:
@@ -318,7 +367,9 @@ def _pixel_error(prob: _Problems, x: Tensor, brush, canvas: Canvas, splat: Splat
 
 
 @dataclass(frozen=True)
-class _Setup:
+class Setup:
+    """A validated configuration and what it builds; from :func:`setup`."""
+
     app: AppConfig
     opt: OptimizeConfig
     solver: lm.LMConfig
@@ -328,7 +379,7 @@ class _Setup:
     device: torch.device
 
 
-def setup(cfg) -> _Setup:
+def setup(cfg) -> Setup:
     """Validate a configuration and build what it describes (brush, canvas, device)."""
     app = to_app_config(cfg)
     opt = app.optimize
@@ -336,7 +387,7 @@ def setup(cfg) -> _Setup:
     _validate(opt, solver)
     device = resolve_device(app.device)
     torch.manual_seed(app.seed)
-    return _Setup(
+    return Setup(
         app=app,
         opt=opt,
         solver=solver,
@@ -353,7 +404,7 @@ def _dense(nodes: Tensor, orders: Tensor, m: int) -> Tensor:
     return batch.dense(nodes)
 
 
-def _render_strokes(nodes: Tensor, orders: Tensor, su: _Setup, m: int, canvas: Canvas) -> Tensor:
+def _render_strokes(nodes: Tensor, orders: Tensor, su: Setup, m: int, canvas: Canvas) -> Tensor:
     """Stroke images (S, H, W) of one character, dipping or carrying the brush state."""
     with torch.no_grad():
         points = _dense(nodes, orders, m)
@@ -367,7 +418,7 @@ def _render_strokes(nodes: Tensor, orders: Tensor, su: _Setup, m: int, canvas: C
         return torch.cat(out)
 
 
-def _brush_states(traj: Tensor, su: _Setup) -> Tensor:
+def _brush_states(traj: Tensor, su: Setup) -> Tensor:
     """(S, M, 7) brush states along one character's strokes (S, M, 3)."""
     states, state = [], None
     for s in range(len(traj)):
@@ -393,7 +444,7 @@ class _Solved:
     reasons: list[str]
 
 
-def _solve_all(medians, references, owner, su: _Setup, writer, solve: bool) -> _Solved:
+def _solve_all(medians, references, owner, su: Setup, writer, solve: bool) -> _Solved:
     if su.opt.dip:  # every stroke freshly dipped: all strokes x orders in one batch
         groups = [list(range(len(medians)))]
     else:  # stroke s starts from stroke s-1's final state: strokes in order
@@ -407,15 +458,19 @@ def _solve_all(medians, references, owner, su: _Setup, writer, solve: bool) -> _
         label = f"[{len(prob.x0)} problems]" if su.opt.dip else f"[stroke {g + 1}/{len(groups)}]"
         if solve:
             progress = _Progress(label, prob, writer)
-            x, info = _solve(prob, su.brush, su.canvas, su.splat, su.opt, su.solver, progress)
+            x, info = _solve(prob, su, progress)
         else:
             x, info = prob.x0, _unsolved_info(prob, su)
         err, img = _pixel_error(prob, x, su.brush, su.canvas, su.splat)
         if not su.opt.dip:
             best = err.argmin()
             points = prob.batch.dense(x.reshape(len(x), 3, -1))[best : best + 1]
-            state = su.brush.footprints(points, init_state=prob.init_state[best : best + 1]
-                                        if prob.init_state is not None else None)[1][:, -1]
+            state = su.brush.footprints(
+                points,
+                init_state=prob.init_state[best : best + 1]
+                if prob.init_state is not None
+                else None,
+            )[1][:, -1]
         parts.append((prob, x, info, err, img))
     t_max = max(info.cost.shape[1] for _, _, info, _, _ in parts)
 
@@ -436,7 +491,7 @@ def _solve_all(medians, references, owner, su: _Setup, writer, solve: bool) -> _
     )
 
 
-def _result(character: Character, strokes: range, solved: _Solved, su: _Setup, timings) -> Result:
+def _result(character: Character, strokes: range, solved: _Solved, su: Setup, timings) -> Result:
     """The Result of one character whose global stroke indices are ``strokes``."""
     opt = su.opt
     n1 = max(opt.orders) + 1
@@ -462,7 +517,7 @@ def _result(character: Character, strokes: range, solved: _Solved, su: _Setup, t
         "initial": float(((initial - reference) ** 2).sum()),
         "optimized": float(((optimized - reference) ** 2).sum()),
     }
-    for s, (row, cand) in enumerate(zip(rows.tolist(), mine)):
+    for s, (row, cand) in enumerate(zip(rows.tolist(), mine, strict=True)):
         metrics["strokes"][s].update(
             pixel_error=float(solved.error[row]),
             iterations=int(solved.iterations[row]),
@@ -528,17 +583,17 @@ def _metrics(character, su, nodes, nodes0, orders, reference, initial, optimized
     }
 
 
-def optimize_loaded(characters: list[Character], su: _Setup, writer=None) -> list[Result]:
+def optimize_loaded(characters: list[Character], su: Setup, writer=None) -> list[Result]:
     """Optimise loaded characters with a :func:`setup`; one LM batch when dipping."""
     return _run(characters, su, writer, solve=True)
 
 
-def initial_result(character: Character, su: _Setup) -> Result:
+def initial_result(character: Character, su: Setup) -> Result:
     """The Result of the initial trajectories from the medians, nothing optimised."""
     return _run([character], su, None, solve=False)[0]
 
 
-def _run(characters: list[Character], su: _Setup, writer, solve: bool) -> list[Result]:
+def _run(characters: list[Character], su: Setup, writer, solve: bool) -> list[Result]:
     t0 = time.perf_counter()
     medians, refs, owner, spans = [], [], [], []
     for c, ch in enumerate(characters):
@@ -551,7 +606,7 @@ def _run(characters: list[Character], su: _Setup, writer, solve: bool) -> list[R
     solved = _solve_all(medians, references, owner, su, writer, solve)
     t_solve = time.perf_counter() - t0 - t_setup
     results = []
-    for ch, span in zip(characters, spans):
+    for ch, span in zip(characters, spans, strict=True):
         timings = {"setup": t_setup, "solve": t_solve}
         results.append(_result(ch, span, solved, su, timings))
     total = time.perf_counter() - t0
@@ -561,7 +616,7 @@ def _run(characters: list[Character], su: _Setup, writer, solve: bool) -> list[R
     return results
 
 
-def _unsolved_info(prob: _Problems, su: _Setup) -> lm.LMInfo:
+def _unsolved_info(prob: _Problems, su: Setup) -> lm.LMInfo:
     err, _ = _pixel_error(prob, prob.x0, su.brush, su.canvas, su.splat)
     b = len(err)
     zeros = torch.zeros(b, dtype=torch.long, device=err.device)
@@ -575,7 +630,7 @@ def _unsolved_info(prob: _Problems, su: _Setup) -> lm.LMInfo:
     )
 
 
-def render_result(result: Result, character: Character, su: _Setup) -> dict[str, Tensor]:
+def render_result(result: Result, character: Character, su: Setup) -> dict[str, Tensor]:
     """Images of a result on the evaluation canvas (``canvas.eval_pixels``).
 
     Returns:

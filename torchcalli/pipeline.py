@@ -9,7 +9,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 from torch import Tensor
 
 from torchcalli.config import AppConfig, to_app_config
@@ -65,21 +64,15 @@ def discard_run_dir(out_dir: Path) -> None:
 
 
 def _trajectory_json(result) -> str:
-    strokes = []
-    for s in range(len(result.orders)):
-        strokes.append(
-            {
-                "order": int(result.orders[s]),
-                "nodes_mm": result.node_list()[s].cpu().tolist(),
-                "t_s": result.times[s].cpu().tolist(),
-                "xyz_mm": result.trajectory[s].cpu().tolist(),
-            }
-        )
+    """The optimised trajectory in plain JSON; ``scripts/simulate.py`` reads it back."""
     doc = {
         "char": result.char,
         "frame": "paper: origin top-left of the character box, x right, y down, z press depth",
-        "units": {"xyz": "mm", "t": "s"},
-        "strokes": strokes,
+        "units": {"strokes": "mm", "t_s": "s", "nodes_mm": "mm"},
+        "strokes": result.trajectory.cpu().tolist(),  # (S, M, 3): x, y, z per sample
+        "t_s": result.times.cpu().tolist(),  # (S, M)
+        "orders": result.orders.cpu().tolist(),  # (S,)
+        "nodes_mm": [n.cpu().tolist() for n in result.node_list()],  # per stroke (3, N+1)
     }
     return json.dumps(doc, ensure_ascii=False)
 
@@ -144,7 +137,9 @@ def run(cfg, out_dir: Path) -> dict:
     if app.robot.enabled:
         from torchcalli.robot import write_robot_outputs
 
-        metrics["robot"] = write_robot_outputs(list(result.trajectory), app.robot, out_dir / "robot")
+        metrics["robot"] = write_robot_outputs(
+            list(result.trajectory), app.robot, out_dir / "robot"
+        )
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, ensure_ascii=False, indent=2))
     print(_summary_table(metrics), flush=True)
     print(f"outputs: {out_dir}", flush=True)

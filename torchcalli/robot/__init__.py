@@ -16,17 +16,37 @@ from torchcalli.robot.config import (
     RobotConfig,
     as_robot_config,
 )
-from torchcalli.robot.export import plan_character, scene_glb, write_robot_outputs
-from torchcalli.robot.ik import (
-    IKSolution,
-    JointTrajectory,
-    plan_joints,
-    retime,
-    solve_ik,
-    trajectory_report,
-)
-from torchcalli.robot.program import SEGMENTS, Program, build_program, paper_pose, paper_to_base
-from torchcalli.robot.urdf import RobotModel, default_urdf, load_robot
+
+# The kinematics and export modules pull in pytorch-kinematics and trimesh (over a
+# second of start-up): they load on first use, so importing the configs stays cheap.
+_LAZY = {
+    "plan_character": "export",
+    "scene_glb": "export",
+    "write_robot_outputs": "export",
+    "IKSolution": "ik",
+    "JointTrajectory": "ik",
+    "plan_joints": "ik",
+    "retime": "ik",
+    "solve_ik": "ik",
+    "trajectory_report": "ik",
+    "SEGMENTS": "program",
+    "Program": "program",
+    "build_program": "program",
+    "paper_pose": "program",
+    "paper_to_base": "program",
+    "RobotModel": "urdf",
+    "default_urdf": "urdf",
+    "load_robot": "urdf",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f"torchcalli.robot.{_LAZY[name]}"), name)
+    raise AttributeError(f"module 'torchcalli.robot' has no attribute {name!r}")
+
 
 __all__ = [
     "SEGMENTS",

@@ -1,0 +1,118 @@
+"""Building blocks of benchmarks/bench_optimize.py on one tiny character problem."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torchcalli.chars import load_character
+from torchcalli.config import AppConfig, CanvasConfig, DataConfig, OptimizeConfig
+from torchcalli.lm import LMConfig
+from torchcalli.optimize import character_problems, setup
+
+
+def _bench():
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_optimize.py"
+    spec = importlib.util.spec_from_file_location("bench_optimize", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses resolve annotations through sys.modules
+    spec.loader.exec_module(module)
+    return module
+
+
+def _app(dtype: str = "float32") -> AppConfig:
+    """三 (3 strokes) at orders 3 and 4 on a 32 px canvas, 12 samples: 6 tiny problems."""
+    return AppConfig(
+        device="cpu",
+        tensorboard=False,
+        data=DataConfig(source="embedded"),
+        canvas=CanvasConfig(pixels=32, eval_pixels=48),
+        optimize=OptimizeConfig(orders=[3, 4], samples=12, draw_samples=24, dtype=dtype),
+        solver=LMConfig(max_iters=3),
+    )
+
+
+@pytest.fixture(scope="module")
+def bench():
+    return _bench()
+
+
+@pytest.fixture(scope="module")
+def problems():
+    su = setup(_app())
+    return su, character_problems(load_character("三", source="embedded"), su)
+
+
+def test_row_problem_clamps_and_matches_the_problem_set(bench, problems):
+    su, ps = problems
+    rp = bench.RowProblem(ps, 1)  # stroke 1, order 4
+    assert int(ps.order[1]) == 4 and rp.x0.shape == (3 * 5,)
+    u = rp.x0.copy()
+    u[10], u[12] = -1.0, su.opt.z_max + 3.0  # z entries (x: 0-4, y: 5-9, z: 10-14)
+    x = ps.x0[1:2].clone()
+    x[0, ps.active[1]] = torch.as_tensor(u, dtype=x.dtype)
+    x[0, 2 * 5 + 0] = 0.0  # the two z values clamped onto their bounds
+    x[0, 2 * 5 + 2] = su.opt.z_max
+    expected = ps.residual(x, torch.tensor([1]))[0].double().numpy()
+    assert np.array_equal(rp.residual(u), expected)
+    assert np.array_equal(rp.project(u)[[10, 12]], [0.0, su.opt.z_max])
+
+    rp3 = bench.RowProblem(ps, 0)  # order 3: 4 of the Nmax+1 = 5 node columns active
+    assert int(ps.order[0]) == 3 and rp3.x0.shape == (12,)
+    full = rp3.full(rp3.x0 + 0.5)
+    assert torch.equal(full[0, ~ps.active[0]], ps.x0[0, ~ps.active[0]])
+    assert np.array_equal(rp3.active(full[0]), (rp3.x0 + 0.5).astype(np.float32))
+
+
+def test_score_and_best_order_error(bench, problems):
+    su, ps = problems
+    rows = bench.row_problems(ps, 4)
+    us = [rp.x0 for rp in rows]
+    us[2] = us[2].copy()
+    us[2][-1] = -2.0  # last node's z below the paper: projected to 0
+    sc = bench.score(rows, us, 32 * 32)
+    x = ps.x0[:4].clone()
+    x[2, 2 * 5 + 4] = 0.0
+    r = ps.residual(x, torch.arange(4)).double()
+    assert np.allclose(sc.cost, 0.5 * (r * r).sum(1).numpy(), rtol=1e-6)
+    assert np.allclose(sc.pixel, (r[:, : 32 * 32] ** 2).sum(1).numpy(), rtol=1e-6)
+    assert sc.outside.tolist() == [False, False, True, False]
+    # hand-worked: strokes 0 and 1, best orders 1.0 and 2.0
+    assert bench.best_order_error(np.array([3.0, 1.0, 2.0, 5.0]), np.array([0, 0, 1, 1])) == 3.0
+
+
+def test_solvers_on_one_problem_decrease_the_cost(bench, problems):
+    pytest.importorskip("gtsam")
+    su, ps = problems
+    cfg = su.solver
+    rp = bench.RowProblem(ps, 0)
+    start = bench.score([rp], [rp.x0], 32 * 32)
+    batch = bench.solve_batch(ps, 1, cfg)
+    gtsam = bench.solve_sequential("gtsam", [rp], bench.gtsam_one(cfg, 1e-2))
+    ps64 = character_problems(load_character("三", source="embedded"), setup(_app("float64")))
+    scipy64 = bench.solve_sequential("scipy", [bench.RowProblem(ps64, 0)], bench.scipy_one(cfg))
+    runs = [batch, gtsam, scipy64]
+    scores = [bench.score([rp], run.us, 32 * 32) for run in runs]
+    for run, sc in zip(runs, scores, strict=True):
+        assert sc.cost[0] < start.cost[0], run.name
+        assert run.iterations[0] >= 1 and run.evaluations[0] >= 1
+    assert batch.jacobians is not None and gtsam.jacobians is None
+    assert 1 <= gtsam.iterations[0] <= cfg.max_iters
+    # MINPACK's budget: max_iters * (P + 1) residual calls
+    assert scipy64.iterations[0] <= cfg.max_iters * (len(rp.x0) + 1)
+
+    # MINPACK's default forward step (1.5e-8 |x|) is lost in a float32 residual:
+    # the difference Jacobian is zero and the solver returns x0
+    scipy32 = bench.solve_sequential("scipy", [rp], bench.scipy_one(cfg))
+    assert np.array_equal(scipy32.us[0], rp.x0)
+
+    lines = bench.comparison_table(runs, scores, start, ps.stroke[:1].numpy())
+    assert len(lines) == 3 + len(runs)
+    assert f"{scores[1].cost.sum():.3f}" in lines[4]
+    line = bench.target_line((batch, scores[0]), (gtsam, scores[1]))
+    assert f"speed ratio {gtsam.seconds / batch.seconds:.1f}x" in line
