@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -32,3 +33,15 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "gpu" in item.keywords:
             item.add_marker(skip)
+
+
+def synthetic_strokes(samples: int = 40) -> list[torch.Tensor]:
+    """A line, an arc and a hook in paper mm, pressed 2-4 mm: (M_s, 3) each."""
+    t = torch.linspace(0, 1, samples, dtype=torch.float64)
+    line = torch.stack((20 + 80 * t, 25 + 0 * t, 2 + 0 * t), dim=1)
+    arc = torch.stack(
+        (60 + 30 * torch.cos(math.pi * t), 60 + 30 * torch.sin(math.pi * t), 3 + t), 1
+    )
+    down = torch.stack((95 + 0 * t, 20 + 80 * t, 2 + 2 * t), dim=1)
+    flick = torch.stack((95 - 15 * t, 100 - 8 * t, 4 - 3 * t), dim=1)
+    return [line, arc, torch.cat((down, flick[1:]))]

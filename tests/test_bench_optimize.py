@@ -74,10 +74,10 @@ def test_score_and_best_order_error(bench, problems):
     rows = bench.row_problems(ps, 4)
     us = [rp.x0 for rp in rows]
     us[2] = us[2].copy()
-    us[2][-1] = -2.0  # last node's z below the paper: projected to 0
+    us[2][-1] = -2.0  # order 3: node 3's z below the paper, projected to 0
     sc = bench.score(rows, us, 32 * 32)
     x = ps.x0[:4].clone()
-    x[2, 2 * 5 + 4] = 0.0
+    x[2, 2 * 5 + 3] = 0.0
     r = ps.residual(x, torch.arange(4)).double()
     assert np.allclose(sc.cost, 0.5 * (r * r).sum(1).numpy(), rtol=1e-6)
     assert np.allclose(sc.pixel, (r[:, : 32 * 32] ** 2).sum(1).numpy(), rtol=1e-6)

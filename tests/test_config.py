@@ -79,6 +79,7 @@ def test_main_job_writes_every_output(tmp_path):
         "optimized.png",
         "overlay.png",
         "overlay_initial.png",
+        "summary.png",
         "result.pt",
         "trajectory.json",
         "metrics.json",

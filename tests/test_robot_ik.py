@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import re
 
 import numpy as np
@@ -10,6 +9,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from tests.conftest import synthetic_strokes
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.config import RobotConfig
 from torchcalli.robot.ik import (
@@ -21,18 +21,6 @@ from torchcalli.robot.ik import (
 )
 from torchcalli.robot.program import SEGMENTS, TRANSIT, WRITE, Program, build_program
 from torchcalli.robot.urdf import load_robot
-
-
-def synthetic_strokes(samples: int = 40) -> list[torch.Tensor]:
-    """A line, an arc and a hook in paper mm, pressed 2-4 mm."""
-    t = torch.linspace(0, 1, samples, dtype=torch.float64)
-    line = torch.stack((20 + 80 * t, 25 + 0 * t, 2 + 0 * t), dim=1)
-    arc = torch.stack(
-        (60 + 30 * torch.cos(math.pi * t), 60 + 30 * torch.sin(math.pi * t), 3 + t), 1
-    )
-    down = torch.stack((95 + 0 * t, 20 + 80 * t, 2 + 2 * t), dim=1)
-    flick = torch.stack((95 - 15 * t, 100 - 8 * t, 4 - 3 * t), dim=1)
-    return [line, arc, torch.cat((down, flick[1:]))]
 
 
 def small_config() -> RobotConfig:

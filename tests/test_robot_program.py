@@ -16,7 +16,7 @@ import torch
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from tests.conftest import REPO
+from tests.conftest import REPO, synthetic_strokes
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.config import RobotConfig
@@ -33,18 +33,6 @@ from torchcalli.robot.program import (
 
 SCRIPT = REPO / "scripts" / "robot.py"
 FAST = ["robot.export.meshes=collision", "robot.motion.step_mm=10", "robot.dip.directions=2"]
-
-
-def synthetic_strokes(samples: int = 30) -> list[torch.Tensor]:
-    """A line, an arc and a hook in paper mm, pressed 2-4 mm."""
-    t = torch.linspace(0, 1, samples, dtype=torch.float64)
-    line = torch.stack((20 + 80 * t, 25 + 0 * t, 2 + 0 * t), dim=1)
-    arc = torch.stack(
-        (60 + 30 * torch.cos(math.pi * t), 60 + 30 * torch.sin(math.pi * t), 3 + t), 1
-    )
-    down = torch.stack((95 + 0 * t, 20 + 80 * t, 2 + 2 * t), dim=1)
-    flick = torch.stack((95 - 15 * t, 100 - 8 * t, 4 - 3 * t), dim=1)
-    return [line, arc, torch.cat((down, flick[1:]))]
 
 
 def write_runs(program):

@@ -15,7 +15,7 @@ from torchcalli.config import AppConfig, to_app_config
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write, atomic_write_text
 
-__all__ = ["run", "write_png", "ink_to_gray", "overlay", "discard_run_dir"]
+__all__ = ["run", "write_png", "ink_to_gray", "overlay", "summary_panel", "discard_run_dir"]
 
 log = logging.getLogger("torchcalli")
 
@@ -48,6 +48,16 @@ def overlay(ink: Tensor, reference: Tensor) -> np.ndarray:
     out[a & ~b] = (0, 170, 0)
     out[~a & b] = (0, 0, 220)
     return out
+
+
+def summary_panel(reference: Tensor, initial: Tensor, optimized: Tensor, size: int = 256):
+    """Reference, initial, optimised and overlay side by side, (size, 4 size + 24, 3) uint8."""
+    images = (reference, initial, optimized)
+    gray = [cv2.cvtColor(ink_to_gray(x), cv2.COLOR_GRAY2BGR) for x in images]
+    panels = [*gray, overlay(optimized, reference)]
+    panels = [cv2.resize(p, (size, size), interpolation=cv2.INTER_AREA) for p in panels]
+    gap = np.full((size, 8, 3), 255, dtype=np.uint8)
+    return np.hstack([panels[0], gap, panels[1], gap, panels[2], gap, panels[3]])
 
 
 def discard_run_dir(out_dir: Path) -> None:
@@ -154,6 +164,7 @@ def _write_outputs(out_dir: Path, result, images: dict[str, Tensor]) -> None:
     write_png(out_dir / "optimized.png", ink_to_gray(opt))
     write_png(out_dir / "overlay_initial.png", overlay(init, ref))
     write_png(out_dir / "overlay.png", overlay(opt, ref))
+    write_png(out_dir / "summary.png", summary_panel(ref, init, opt))
     for s in range(len(result.orders)):
         for name in ("reference", "initial", "optimized"):
             img = images[f"{name}_strokes"][s]
