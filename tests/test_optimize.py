@@ -88,6 +88,9 @@ def test_result_save_load_roundtrip(er: Result, tmp_path):
     assert back.metrics == er.metrics
     with pytest.raises(TorchcalliError, match="does not exist"):
         Result.load(tmp_path / "nope.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a torch file")
+    with pytest.raises(TorchcalliError, match="not a readable torch file"):
+        Result.load(tmp_path / "junk.pt")
     torch.save({"x": torch.zeros(1)}, tmp_path / "other.pt")
     with pytest.raises(TorchcalliError, match="not a torchcalli result"):
         Result.load(tmp_path / "other.pt")

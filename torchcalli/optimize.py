@@ -163,6 +163,10 @@ class Result:
             data = torch.load(path, map_location=map_location, weights_only=True)
         except FileNotFoundError:
             raise TorchcalliError(f"result file {path} does not exist") from None
+        except Exception as exc:  # torch raises many kinds for a corrupt or foreign file
+            raise TorchcalliError(f"{path} is not a readable torch file ({exc})") from None
+        if not isinstance(data, dict):
+            raise TorchcalliError(f"{path} is not a torchcalli result (not a dict)")
         missing = set(cls.__dataclass_fields__) - set(data)
         if missing:
             raise TorchcalliError(f"{path} is not a torchcalli result (missing {sorted(missing)})")
