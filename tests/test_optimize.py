@@ -108,6 +108,18 @@ def test_batch_of_characters_equals_single_runs():
         torch.testing.assert_close(single.nodes, batched.nodes, atol=1e-3, rtol=1e-4)
 
 
+def test_chosen_orders_below_the_padding():
+    # every stroke may pick an order below the largest tried; nodes stay padded
+    res = optimize_character("二", small(orders=[3, 8], samples=12, draw_samples=12))
+    nodes = res.nodes.clone()
+    orders = torch.tensor([3, 3])
+    from torchcalli.optimize import _dense
+
+    dense = _dense(nodes, orders, 12)
+    assert dense.shape == (2, 12, 3)
+    assert res.nodes.shape == (2, 3, 9)
+
+
 def test_no_dipping_carries_the_brush_state():
     res = optimize_character("二", small(dip=False))
     assert res.metrics["dip"] is False

@@ -405,7 +405,8 @@ def setup(cfg) -> Setup:
 def _dense(nodes: Tensor, orders: Tensor, m: int) -> Tensor:
     """(S, 3, Nmax+1) nodes of mixed orders -> (S, M, 3) dense samples."""
     batch = OrderBatch.build(orders.tolist(), m, dtype=nodes.dtype, device=nodes.device)
-    return batch.dense(nodes)
+    # the chosen orders may all be below the padded width; those columns are zero
+    return batch.dense(nodes[..., : batch.n_max + 1])
 
 
 def _render_strokes(nodes: Tensor, orders: Tensor, su: Setup, m: int, canvas: Canvas) -> Tensor:
