@@ -31,7 +31,10 @@ def main() -> None:
     parser.add_argument("--brush", default="dynamic", choices=["dynamic", "simple"])
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     cfg = AppConfig(device=args.device, tensorboard=False)
     if args.brush == "simple":
         cfg.brush = SimpleBrushConfig()

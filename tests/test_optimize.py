@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import torchcalli as tc
-from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
+from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig, SimpleBrushConfig
 from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
 from torchcalli.optimize import Result, composite, iou, optimize_character, optimize_characters
@@ -131,7 +131,7 @@ def test_no_dipping_carries_the_brush_state():
 
 def test_simple_brush():
     cfg = small()
-    cfg.brush = tc.config.SimpleBrushConfig()
+    cfg.brush = SimpleBrushConfig()
     res = optimize_character("一", cfg)
     assert res.metrics["brush"] == "simple"
     assert res.metrics["iou"]["optimized"] > res.metrics["iou"]["initial"]

@@ -8,34 +8,44 @@ in Conjunction with a Novel Dynamic Brush Model" (IROS 2020) in PyTorch.
     ink = tc.simulate(res.trajectory)     # (S, H, W), differentiable
 """
 
-from torchcalli import config
-from torchcalli.brush import DynamicBrush, SimpleBrush, build_brush
-from torchcalli.canvas import Canvas
-from torchcalli.chars import Character, embedded_characters, load_character
-from torchcalli.config import AppConfig
-from torchcalli.errors import TorchcalliError
-from torchcalli.lm import LMConfig, LMInfo
-from torchcalli.lm import solve as lm_solve
-from torchcalli.optimize import Result, optimize_character, optimize_characters
+import importlib
+
+# `simulate` is both a submodule and its function: bind the function now, or the
+# submodule's import would shadow it. (It does not import torchcalli.chars.)
 from torchcalli.simulate import simulate
 
-__all__ = [
-    "AppConfig",
-    "Canvas",
-    "Character",
-    "DynamicBrush",
-    "LMConfig",
-    "LMInfo",
-    "Result",
-    "SimpleBrush",
-    "TorchcalliError",
-    "build_brush",
-    "config",
-    "embedded_characters",
-    "lm_solve",
-    "load_character",
-    "optimize_character",
-    "optimize_characters",
-    "simulate",
-]
+# Public names and the modules that define them. They load on first use, so that
+# `python -m torchcalli.chars` runs its module once and light uses stay light.
+_EXPORTS = {
+    "AppConfig": "config",
+    "Canvas": "canvas",
+    "Character": "chars",
+    "DynamicBrush": "brush",
+    "LMConfig": "lm",
+    "LMInfo": "lm",
+    "Result": "optimize",
+    "SimpleBrush": "brush",
+    "TorchcalliError": "errors",
+    "build_brush": "brush",
+    "embedded_characters": "chars",
+    "load_character": "chars",
+    "lm_solve": "lm:solve",
+    "optimize_character": "optimize",
+    "optimize_characters": "optimize",
+}
+
+__all__ = sorted([*_EXPORTS, "simulate"])
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'torchcalli' has no attribute {name!r}")
+    module, _, attr = _EXPORTS[name].partition(":")
+    value = getattr(importlib.import_module(f"torchcalli.{module}"), attr or name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)
