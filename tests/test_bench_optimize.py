@@ -101,6 +101,7 @@ def test_solvers_on_one_problem_decrease_the_cost(bench, problems):
     for run, sc in zip(runs, scores, strict=True):
         assert sc.cost[0] < start.cost[0], run.name
         assert run.iterations[0] >= 1 and run.evaluations[0] >= 1
+        assert run.seconds > 0 and run.cpu_seconds > 0
     assert batch.jacobians is not None and gtsam.jacobians is None
     assert 1 <= gtsam.iterations[0] <= cfg.max_iters
     # MINPACK's budget: max_iters * (P + 1) residual calls

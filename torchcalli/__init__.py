@@ -12,7 +12,7 @@ import importlib
 
 # `simulate` is both a submodule and its function: bind the function now, or the
 # submodule's import would shadow it. (It does not import torchcalli.chars.)
-from torchcalli.simulate import simulate
+from torchcalli.simulate import simulate as simulate
 
 # Public names and the modules that define them. They load on first use, so that
 # `python -m torchcalli.chars` runs its module once and light uses stay light.
