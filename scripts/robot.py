@@ -19,7 +19,7 @@ from typing import Any
 
 from torchcalli.cli import prepare_argv, user_errors
 
-prepare_argv(("run_dir",))  # before Hydra parses: quote the path
+prepare_argv(("run_dir",), conf_dir=Path(__file__).resolve().parents[1] / "conf")  # quote the path
 # this job writes only into DIR/robot: no Hydra output folder, no log file
 _QUIET = (
     "hydra.run.dir=.",
