@@ -54,8 +54,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
-import resource
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -74,6 +72,7 @@ from baselines import (  # noqa: E402
     solve_gtsam_sequential,
     solve_scipy_sequential,
 )
+from common import load_average, machine, peak_rss_mib  # noqa: E402
 
 from torchcalli import lm  # noqa: E402
 from torchcalli.chars import embedded_characters, load_character  # noqa: E402
@@ -340,32 +339,6 @@ def scipy_one(cfg: lm.LMConfig) -> Callable[[RowProblem], BaselineResult]:
 # --------------------------------------------------------------------------- report
 
 
-def machine(device: torch.device) -> str:
-    """One line: CPU model and cores (or the GPU), torch version and threads."""
-    model = platform.processor() or "unknown CPU"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            names = [ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")]
-        model = names[0] if names else model
-    except OSError:
-        pass
-    line = (
-        f"{model}, {os.cpu_count()} cores, torch {torch.__version__}, "
-        f"{torch.get_num_threads()} torch threads"
-    )
-    if device.type == "cuda":
-        line += f", GPU {torch.cuda.get_device_name(device)}"
-    return line
-
-
-def load_average() -> str:
-    return "/".join(f"{v:.2f}" for v in os.getloadavg())
-
-
-def peak_rss_gib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB on Linux
-
-
 def comparison_table(
     runs: Sequence[SolverRun], scores: Sequence[Scores], start: Scores, stroke: np.ndarray
 ) -> list[str]:
@@ -414,7 +387,7 @@ def throughput(chars: Sequence[str], cfg: AppConfig, log=None) -> list[str]:
     h, w = su.canvas.shape
     j_gib = n_prob * (h * w + n1) * 3 * n1 * torch.finfo(getattr(torch, su.opt.dtype)).bits
     j_gib /= 8 * 2**30
-    rss_before = peak_rss_gib()
+    rss_before = peak_rss_mib() / 1024
     load = [os.getloadavg()[0]]
     cpu = time.process_time()
     t0 = time.perf_counter()
@@ -422,7 +395,7 @@ def throughput(chars: Sequence[str], cfg: AppConfig, log=None) -> list[str]:
     t_batch = time.perf_counter() - t0
     cpu_batch = time.process_time() - cpu
     load.append(os.getloadavg()[0])
-    rss_batch = peak_rss_gib()
+    rss_batch = peak_rss_mib() / 1024
     if log is not None:
         log(f"[throughput] batch of {len(chars)} characters: {t_batch:.1f} s")
     singles = []

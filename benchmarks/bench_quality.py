@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import torch
-from common import machine  # benchmarks/ is on sys.path when run as a script
+from common import load_average, machine  # benchmarks/ is on sys.path as a script
 
 from torchcalli.chars import embedded_characters
 from torchcalli.config import AppConfig, SimpleBrushConfig
@@ -39,7 +39,7 @@ def main() -> None:
     if args.brush == "simple":
         cfg.brush = SimpleBrushConfig()
     lines = [
-        f"machine: {machine(args.device)}",
+        f"machine: {machine(args.device)}; load average {load_average()}",
         f"brush {args.brush}; {AppConfig().solver}",
         "",
         "| char | strokes | IoU init | IoU opt | IoU 512 init | IoU 512 opt | worst stroke "

@@ -21,17 +21,20 @@ def cpu_model() -> str:
 
 
 def machine(device: torch.device | str = "cpu") -> str:
-    """One line: CPU model and cores (or the GPU), torch version and threads, load."""
+    """One line: CPU model and cores (and the GPU), torch version and threads."""
     device = torch.device(device)
-    if device.type == "cuda":
-        where = torch.cuda.get_device_name(device)
-    else:
-        where = f"{cpu_model()}, {os.cpu_count()} cores"
-    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
-    return (
-        f"{where}; torch {torch.__version__}, {torch.get_num_threads()} threads; "
-        f"load average {load}"
+    line = (
+        f"{cpu_model()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} torch threads"
     )
+    if device.type == "cuda":
+        line += f", GPU {torch.cuda.get_device_name(device)}"
+    return line
+
+
+def load_average() -> str:
+    """The 1, 5 and 15 minute load averages, ``a/b/c``."""
+    return "/".join(f"{v:.2f}" for v in os.getloadavg())
 
 
 def peak_rss_mib() -> float:
