@@ -24,8 +24,10 @@ optimize:
   z_max: 12.0       # node press depth bound, mm
   beta: 0.01        # lift-off regulariser on every node's z^2 (paper eq. (17))
   beta_end: 1.0     # extra weight on the last node: lift at the stroke's end
-  dip: true         # dip ink between strokes: all strokes x orders in one batch
   dtype: float32
+schedule:           # torchcalli.schedule.ScheduleConfig: read by the optimiser, robot and twin
+  dip_every: 1      # dip before every stroke (the paper); 0: once, later strokes carry the brush state
+  write_speed_mm_s: 20.0  # brush-tip speed along its 3-D path while writing
 solver:             # torchcalli.lm.LMConfig
   max_iters: 40
   lambda_init: 0.01 # the paper's code: 1e3

@@ -11,7 +11,9 @@ defaults:
 trajectory: ???  # JSON {"strokes": [[[x, y, z], ...], ...]} (mm) or .pt: (S, M, 3) or list of (M_s, 3)
 out: ???         # PNG written: white paper, dark ink, all strokes composited
 device: cpu      # cpu, cuda, cuda:N or auto
-dip: true        # every stroke freshly dipped; false: stroke s starts from stroke s-1's final state
+schedule:        # the file's schedule wins (a run's trajectory.json, result.pt) unless set here
+  dip_every: 1   # schedule.dip_every=0: stroke s starts from stroke s-1's final state
+  write_speed_mm_s: 20.0
 canvas:
   size_mm: 120.0  # character box
   pixels: 128     # raster side (512 to evaluate)

@@ -39,6 +39,7 @@ from omegaconf import DictConfig
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.config import RobotConfig
 from torchcalli.robot.export import format_summary, write_robot_outputs
+from torchcalli.schedule import Schedule
 
 
 @dataclass
@@ -83,7 +84,12 @@ def main(cfg: DictConfig) -> None:
         raise TorchcalliError("run_dir is missing: python scripts/robot.py run_dir=DIR")
     run_dir = Path(to_absolute_path(str(cfg.run_dir)))
     result = load_result(run_dir)
-    summary = write_robot_outputs(list(result["trajectory"]), cfg.robot, run_dir / "robot")
+    metrics = result.get("metrics") if isinstance(result.get("metrics"), dict) else {}
+    # the schedule the strokes were optimised for: dips and writing speed
+    schedule = Schedule.from_dict(metrics["schedule"]) if "schedule" in metrics else None
+    summary = write_robot_outputs(
+        list(result["trajectory"]), cfg.robot, run_dir / "robot", schedule
+    )
     print(format_summary(summary, title=str(result.get("char", run_dir.name))))
 
 

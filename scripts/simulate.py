@@ -26,6 +26,7 @@ import hydra
 import numpy as np
 import torch
 from hydra.core.config_store import ConfigStore
+from hydra.core.hydra_config import HydraConfig
 from hydra.utils import to_absolute_path
 from omegaconf import MISSING, DictConfig, OmegaConf
 
@@ -33,7 +34,8 @@ from torchcalli.config import CanvasConfig, register_configs, resolve_device
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write_bytes
 from torchcalli.render import SplatConfig
-from torchcalli.simulate import as_brush, simulate, stack_strokes
+from torchcalli.schedule import Schedule, ScheduleConfig
+from torchcalli.simulate import as_brush, simulate
 
 
 @dataclass
@@ -43,7 +45,9 @@ class SimulateConfig:
     trajectory: str = MISSING
     out: str = MISSING
     device: str = "cpu"
-    dip: bool = True
+    # the file's schedule wins (a run's trajectory.json or result.pt has one) unless
+    # schedule.* is given on the command line
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
     canvas: CanvasConfig = field(default_factory=CanvasConfig)
     splat: SplatConfig = field(default_factory=SplatConfig)
     brush: Any = MISSING
@@ -53,7 +57,7 @@ register_configs()
 ConfigStore.instance().store(name="simulate_schema", node=SimulateConfig)
 
 
-def _strokes_from_json(path: Path) -> list[torch.Tensor]:
+def _strokes_from_json(path: Path) -> tuple[list[torch.Tensor], Schedule | None]:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -71,7 +75,8 @@ def _strokes_from_json(path: Path) -> list[torch.Tensor]:
         if not ok or not stroke:
             raise TorchcalliError(f"{path}: stroke {s} must be a list of [x, y, z] points in mm")
         strokes.append(torch.tensor(stroke, dtype=torch.float32))
-    return strokes
+    schedule = Schedule.from_dict(data["schedule"]) if "schedule" in data else None
+    return strokes, schedule
 
 
 def _strokes_from_pt(path: Path):
@@ -80,12 +85,16 @@ def _strokes_from_pt(path: Path):
     except Exception as exc:  # torch raises many kinds for a corrupt or foreign file
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise TorchcalliError(f"{path} is not a readable torch file: {first}") from None
+    schedule = None
     if isinstance(data, dict):
         if "trajectory" not in data:
             raise TorchcalliError(f"{path} holds a dict without the key 'trajectory'")
+        metrics = data.get("metrics")
+        if isinstance(metrics, dict) and "schedule" in metrics:  # a Result file
+            schedule = Schedule.from_dict(metrics["schedule"])
         data = data["trajectory"]
     if isinstance(data, torch.Tensor) or isinstance(data, (list, tuple)):
-        return data if isinstance(data, torch.Tensor) else list(data)
+        return (data if isinstance(data, torch.Tensor) else list(data)), schedule
     raise TorchcalliError(
         f"{path} must hold a (S, M, 3) tensor, a list of (M_s, 3) tensors or a dict with "
         f"'trajectory', got {type(data).__name__}"
@@ -93,7 +102,11 @@ def _strokes_from_pt(path: Path):
 
 
 def load_trajectory(path: Path):
-    """Strokes from a .json or .pt file: a (S, M, 3) tensor or a list of (M_s, 3) tensors."""
+    """Strokes from a .json or .pt file, and the file's writing schedule if it has one.
+
+    Returns:
+        A (S, M, 3) tensor or a list of (M_s, 3) tensors, and a Schedule or None.
+    """
     if not path.is_file():
         raise TorchcalliError(f"trajectory file not found: {path}")
     if path.suffix.lower() == ".json":
@@ -112,18 +125,6 @@ def _png(ink: torch.Tensor) -> bytes:
     if not ok:
         raise TorchcalliError("could not encode the PNG image")
     return buf.tobytes()
-
-
-def _strokes_ink(traj, brush, canvas, splat, dip: bool) -> torch.Tensor:
-    if dip:
-        return simulate(traj, brush, canvas, splat=splat)
-    points, lengths = stack_strokes(traj)
-    out, state = [], None
-    for s, m in enumerate(lengths):  # without dipping each stroke starts from the last state
-        one = points[s : s + 1, :m]
-        out.append(simulate(one, brush, canvas, init_state=state, splat=splat))
-        state = brush.footprints(one, state)[1][:, -1]
-    return torch.cat(out)
 
 
 @hydra.main(version_base=None, config_path="../conf", config_name="simulate")
@@ -147,10 +148,17 @@ def main(cfg: DictConfig) -> None:
     canvas = canvas_cfg.canvas()
     splat = SplatConfig(**OmegaConf.to_container(cfg.splat, resolve=True))
     brush = as_brush(cfg.brush)
-    traj = load_trajectory(source)
+    traj, schedule = load_trajectory(source)
     traj = traj.to(device) if isinstance(traj, torch.Tensor) else [t.to(device) for t in traj]
+    overridden = any(
+        o.lstrip("+~").startswith("schedule") for o in HydraConfig.get().overrides.task
+    )
+    if schedule is None or overridden:
+        schedule_cfg = ScheduleConfig(**OmegaConf.to_container(cfg.schedule, resolve=True))
+        schedule = Schedule.build(len(traj), schedule_cfg)
+    schedule.check_strokes(len(traj))
     with torch.no_grad():
-        ink = _strokes_ink(traj, brush, canvas, splat, bool(cfg.dip))
+        ink = simulate(traj, brush, canvas, splat=splat, schedule=schedule)
         character = 1.0 - torch.prod(1.0 - ink, dim=0)  # composite the strokes
     data = _png(character)
     try:

@@ -12,6 +12,7 @@ from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig, SimpleBru
 from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
 from torchcalli.optimize import Result, composite, iou, optimize_character, optimize_characters
+from torchcalli.schedule import ScheduleConfig
 
 
 def small(**opt) -> AppConfig:
@@ -121,8 +122,11 @@ def test_chosen_orders_below_the_padding():
 
 
 def test_no_dipping_carries_the_brush_state():
-    res = optimize_character("二", small(dip=False))
-    assert res.metrics["dip"] is False
+    cfg = small()
+    cfg.schedule = ScheduleConfig(dip_every=0)
+    res = optimize_character("二", cfg)
+    assert res.metrics["schedule"]["dipped"] == [True, False]
+    assert res.schedule.dipped == (True, False)
     # the second stroke starts from the first stroke's final brush state
     w0 = res.states[1, 0, 3]
     assert float(w0) > 0.0

@@ -30,6 +30,7 @@ from torchcalli.robot.program import (
     build_program,
     paper_pose,
 )
+from torchcalli.schedule import Schedule, ScheduleConfig
 
 SCRIPT = REPO / "scripts" / "robot.py"
 FAST = ["robot.export.meshes=collision", "robot.motion.step_mm=10", "robot.dip.directions=2"]
@@ -95,7 +96,7 @@ def test_speeds_and_spacing():
     seg = program.segment[1:]
     assert bool((dt > 0).all())
     for label, speed in [
-        (WRITE, cfg.motion.write_speed_mm_s),
+        (WRITE, Schedule.build(3).write_speed_mm_s),
         (TRANSIT, cfg.motion.transit_speed_mm_s),
         (APPROACH, cfg.motion.approach_speed_mm_s),
         (LIFT, cfg.motion.approach_speed_mm_s),
@@ -136,13 +137,14 @@ def test_dip_presses_then_wipes_with_shrinking_extent():
     assert float(p[-1, 2]) == pytest.approx(stone.surface_z_mm - cfg.motion.safe_height_mm)
 
 
-def test_dip_every():
-    cfg = RobotConfig()
-    cfg.dip.every = 0
-    assert build_program(synthetic_strokes(), cfg).n_dips == 0
-    cfg.dip.every = 2
-    program = build_program(synthetic_strokes(), cfg)
+def test_dips_follow_the_schedule():
+    cfg, strokes = RobotConfig(), synthetic_strokes()
+    once = build_program(strokes, cfg, schedule=Schedule.build(3, ScheduleConfig(dip_every=0)))
+    assert [s for _, _, seg, s in once.runs() if seg == DIP] == [0]  # loaded once, then carried
+    program = build_program(strokes, cfg, schedule=Schedule.build(3, ScheduleConfig(dip_every=2)))
     assert [s for _, _, seg, s in program.runs() if seg == DIP] == [0, 2]
+    with pytest.raises(TorchcalliError, match="covers 2 strokes"):
+        build_program(strokes, cfg, schedule=Schedule.build(2))
 
 
 def test_a_stacked_tensor_is_the_list_of_its_strokes():
@@ -170,9 +172,11 @@ def test_bad_trajectories_are_user_errors(bad, message):
 
 def test_bad_settings_are_user_errors():
     cfg = RobotConfig()
-    cfg.motion.write_speed_mm_s = 0.0
-    with pytest.raises(TorchcalliError, match="write_speed_mm_s"):
+    cfg.motion.transit_speed_mm_s = 0.0
+    with pytest.raises(TorchcalliError, match="transit_speed_mm_s"):
         build_program(synthetic_strokes(), cfg)
+    with pytest.raises(TorchcalliError, match="write_speed_mm_s"):
+        Schedule.build(3, ScheduleConfig(write_speed_mm_s=0.0))
 
 
 def test_real_character_medians():

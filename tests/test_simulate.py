@@ -266,7 +266,7 @@ def test_script_without_dipping_carries_the_state(tmp_path, monkeypatch, capsys)
     code, err = run_in_process(tmp_path, monkeypatch, capsys, "trajectory=char.json", "out=a.png")
     assert code == 0, err
     code, err = run_in_process(
-        tmp_path, monkeypatch, capsys, "trajectory=char.json", "out=b.png", "dip=false"
+        tmp_path, monkeypatch, capsys, "trajectory=char.json", "out=b.png", "schedule.dip_every=0"
     )
     assert code == 0, err
     brush = build_brush(DynamicBrushConfig())

@@ -19,6 +19,7 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
 from torchcalli.render import SplatConfig
 from torchcalli.robot.config import RobotConfig
+from torchcalli.schedule import ScheduleConfig
 from torchcalli.traj import MAX_ORDER, MIN_ORDER
 
 __all__ = [
@@ -72,7 +73,6 @@ class OptimizeConfig:
     z_max: float = 12.0  # upper bound on node press depth, mm
     beta: float = 0.01  # lift-off weight on every node's z^2, per mm^2 (paper eq. (17))
     beta_end: float = 1.0  # extra weight on the last node's z^2: lift at the stroke's end
-    dip: bool = True  # dip ink between strokes (paper, "Improving the Sim2Real Gap")
     dtype: str = "float32"  # float32 or float64
 
 
@@ -91,6 +91,7 @@ class AppConfig:
     canvas: CanvasConfig = field(default_factory=CanvasConfig)
     data: DataConfig = field(default_factory=DataConfig)
     optimize: OptimizeConfig = field(default_factory=OptimizeConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
     solver: LMConfig = field(default_factory=lambda: LMConfig(**CHARACTER_SOLVER))
     splat: SplatConfig = field(default_factory=SplatConfig)
     brush: Any = MISSING

@@ -6,10 +6,11 @@ the stroke drawn along the Chebyshev trajectory with node values ``X`` and ``I``
 the stroke's reference image. Per stroke, the order with the smallest final pixel
 error wins (paper, section V-E).
 
-When ink is dipped between strokes (default) the brush starts every stroke
-freshly dipped, so all strokes x orders are independent and solved in one batch;
-without dipping, stroke s starts from stroke s-1's chosen final state, so the
-strokes run in order, each batched over its orders.
+The writing schedule (:mod:`torchcalli.schedule`) says which strokes start from a
+freshly dipped brush. When every stroke does (default), all strokes x orders are
+independent and solved in one batch; otherwise a stroke not dipped starts from
+stroke s-1's chosen final state, so the strokes run in order, each batched over
+its orders.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ from torchcalli.config import AppConfig, OptimizeConfig, resolve_device, to_app_
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write
 from torchcalli.render import SplatConfig
-from torchcalli.simulate import render_jacobian, render_points
+from torchcalli.schedule import Schedule
+from torchcalli.simulate import render_jacobian, render_points, simulate, stroke_footprints
 from torchcalli.traj import MAX_ORDER, MIN_ORDER, OrderBatch, nodes_from_median
 
 __all__ = [
@@ -119,7 +121,8 @@ class Result:
         initial_nodes: (S, 3, Nmax+1) mm, the nodes the optimisation started from.
         trajectory: (S, M, 3) mm, dense commanded brush trajectory in the paper frame
             (``M = draw_samples``), what :func:`torchcalli.simulate` takes.
-        times: (S, M) s, time stamps of ``trajectory`` at the writing speed.
+        times: (S, M) s, time stamps of ``trajectory`` from the schedule (3-D arc
+            length at the writing speed, as the robot writes it).
         states: (S, M, 7) brush states (x, y, z, w, d, o, theta) along ``trajectory``.
         reference, initial, optimized: (S, H, W) stroke images on the optimisation canvas.
         cost: (B, T+1) LM cost history of every (stroke, order) problem.
@@ -141,6 +144,13 @@ class Result:
     problem_stroke: Tensor
     problem_order: Tensor
     metrics: dict
+
+    @property
+    def schedule(self) -> Schedule:
+        """The writing schedule the strokes were optimised for (``metrics["schedule"]``)."""
+        if "schedule" not in self.metrics:  # a result written before schedules: dipped always
+            return Schedule(dipped=(True,) * len(self.orders))
+        return Schedule.from_dict(self.metrics["schedule"])
 
     def node_list(self) -> list[Tensor]:
         """Per stroke, its (3, N_s+1) node values."""
@@ -389,6 +399,7 @@ def setup(cfg) -> Setup:
     opt = app.optimize
     solver = app.solver
     _validate(opt, solver)
+    app.schedule.check()
     device = resolve_device(app.device)
     torch.manual_seed(app.seed)
     return Setup(
@@ -409,28 +420,18 @@ def _dense(nodes: Tensor, orders: Tensor, m: int) -> Tensor:
     return batch.dense(nodes[..., : batch.n_max + 1])
 
 
-def _render_strokes(nodes: Tensor, orders: Tensor, su: Setup, m: int, canvas: Canvas) -> Tensor:
-    """Stroke images (S, H, W) of one character, dipping or carrying the brush state."""
+def _render_strokes(
+    nodes: Tensor, orders: Tensor, su: Setup, m: int, canvas: Canvas, schedule: Schedule
+) -> Tensor:
+    """Stroke images (S, H, W) of one character, dipping as its schedule says."""
     with torch.no_grad():
         points = _dense(nodes, orders, m)
-        if su.opt.dip:
-            return render_points(points, su.brush, canvas, splat=su.splat)
-        out, state = [], None
-        for s in range(len(points)):
-            one = points[s : s + 1]
-            out.append(render_points(one, su.brush, canvas, init_state=state, splat=su.splat))
-            state = su.brush.footprints(one, init_state=state)[1][:, -1]
-        return torch.cat(out)
+        return simulate(points, su.brush, canvas, splat=su.splat, schedule=schedule)
 
 
-def _brush_states(traj: Tensor, su: Setup) -> Tensor:
-    """(S, M, 7) brush states along one character's strokes (S, M, 3)."""
-    states, state = [], None
-    for s in range(len(traj)):
-        st = su.brush.footprints(traj[s : s + 1], init_state=None if su.opt.dip else state)[1]
-        states.append(st[0])
-        state = st[:, -1]
-    return torch.stack(states)
+def schedule_of(character: Character, su: Setup) -> Schedule:
+    """The writing schedule of a character under a :func:`setup`."""
+    return Schedule.build(len(character), su.app.schedule)
 
 
 @dataclass(frozen=True)
@@ -449,25 +450,26 @@ class _Solved:
     reasons: list[str]
 
 
-def _solve_all(medians, references, owner, su: Setup, writer, solve: bool) -> _Solved:
-    if su.opt.dip:  # every stroke freshly dipped: all strokes x orders in one batch
+def _solve_all(medians, references, dipped, su: Setup, writer, solve: bool) -> _Solved:
+    """Solve every (stroke, order) problem; ``dipped`` (one flag per stroke) from the schedules."""
+    batched = all(dipped)
+    if batched:  # every stroke freshly dipped: all strokes x orders in one batch
         groups = [list(range(len(medians)))]
-    else:  # stroke s starts from stroke s-1's final state: strokes in order
+    else:  # a stroke not dipped starts from stroke s-1's final state: strokes in order
         groups = [[s] for s in range(len(medians))]
     parts, state = [], None
     for g, strokes in enumerate(groups):
-        first_of_char = strokes[0] == 0 or owner[strokes[0]] != owner[strokes[0] - 1]
-        if su.opt.dip or first_of_char:
+        if dipped[strokes[0]]:
             state = None
         prob = _build_problems(medians, references, strokes, su.opt, state, su.device)
-        label = f"[{len(prob.x0)} problems]" if su.opt.dip else f"[stroke {g + 1}/{len(groups)}]"
+        label = f"[{len(prob.x0)} problems]" if batched else f"[stroke {g + 1}/{len(groups)}]"
         if solve:
             progress = _Progress(label, prob, writer)
             x, info = _solve(prob, su, progress)
         else:
             x, info = prob.x0, _unsolved_info(prob, su)
         err, img = _pixel_error(prob, x, su.brush, su.canvas, su.splat)
-        if not su.opt.dip:
+        if not batched:
             best = err.argmin()
             points = prob.batch.dense(x.reshape(len(x), 3, -1))[best : best + 1]
             state = su.brush.footprints(
@@ -508,16 +510,16 @@ def _result(character: Character, strokes: range, solved: _Solved, su: Setup, ti
     nodes0 = solved.x0[rows].reshape(S, 3, n1)
     orders = solved.order[rows]
     traj = _dense(nodes, orders, opt.draw_samples)
+    schedule = schedule_of(character, su)
     with torch.no_grad():
-        states = _brush_states(traj, su)
-    step = (traj[:, 1:, :2] - traj[:, :-1, :2]).norm(dim=-1)
-    # time stamps at the robot's writing speed, the one setting for both
-    speed = su.app.robot.motion.write_speed_mm_s
-    times = torch.cat([torch.zeros(S, 1, device=traj.device), step.cumsum(1)], 1) / speed
+        states = stroke_footprints(traj, su.brush, schedule)[1]
+    times = schedule.times(traj)  # the robot's writing program times the samples alike
     reference = character.stroke_masks(su.canvas).to(su.device)
-    initial = _render_strokes(nodes0, orders, su, opt.samples, su.canvas)
-    optimized = _render_strokes(nodes, orders, su, opt.samples, su.canvas)
-    metrics = _metrics(character, su, nodes, nodes0, orders, reference, initial, optimized)
+    initial = _render_strokes(nodes0, orders, su, opt.samples, su.canvas, schedule)
+    optimized = _render_strokes(nodes, orders, su, opt.samples, su.canvas, schedule)
+    metrics = _metrics(
+        character, su, nodes, nodes0, orders, reference, initial, optimized, schedule
+    )
     metrics["pixel_error"] = {
         "initial": float(((initial - reference) ** 2).sum()),
         "optimized": float(((optimized - reference) ** 2).sum()),
@@ -557,17 +559,17 @@ def _result(character: Character, strokes: range, solved: _Solved, su: Setup, ti
     )
 
 
-def _metrics(character, su, nodes, nodes0, orders, reference, initial, optimized) -> dict:
+def _metrics(character, su, nodes, nodes0, orders, reference, initial, optimized, schedule) -> dict:
     eval_canvas = su.app.canvas.eval_canvas()
     ref512 = character.stroke_masks(eval_canvas).to(su.device)
-    init512 = _render_strokes(nodes0, orders, su, su.opt.draw_samples, eval_canvas)
-    opt512 = _render_strokes(nodes, orders, su, su.opt.draw_samples, eval_canvas)
+    init512 = _render_strokes(nodes0, orders, su, su.opt.draw_samples, eval_canvas, schedule)
+    opt512 = _render_strokes(nodes, orders, su, su.opt.draw_samples, eval_canvas, schedule)
     iou_i, iou_o = iou(initial, reference), iou(optimized, reference)
     return {
         "char": character.char,
         "codepoint": character.codepoint,
         "brush": su.app.brush.kind,
-        "dip": su.opt.dip,
+        "schedule": schedule.to_dict(),
         "iou": {
             "initial": float(iou(composite(initial), composite(reference))),
             "optimized": float(iou(composite(optimized), composite(reference))),
@@ -600,15 +602,15 @@ def initial_result(character: Character, su: Setup) -> Result:
 
 def _run(characters: list[Character], su: Setup, writer, solve: bool) -> list[Result]:
     t0 = time.perf_counter()
-    medians, refs, owner, spans = [], [], [], []
-    for c, ch in enumerate(characters):
+    medians, refs, dipped, spans = [], [], [], []
+    for ch in characters:
         spans.append(range(len(medians), len(medians) + len(ch)))
         medians += ch.medians_mm(su.canvas)
         refs.append(ch.stroke_masks(su.canvas))
-        owner += [c] * len(ch)
+        dipped += schedule_of(ch, su).dipped
     references = torch.cat(refs).to(su.device)
     t_setup = time.perf_counter() - t0
-    solved = _solve_all(medians, references, owner, su, writer, solve)
+    solved = _solve_all(medians, references, dipped, su, writer, solve)
     t_solve = time.perf_counter() - t0 - t_setup
     results = []
     for ch, span in zip(characters, spans, strict=True):
@@ -645,8 +647,8 @@ def render_result(result: Result, character: Character, su: Setup) -> dict[str, 
     canvas = su.app.canvas.eval_canvas()
     ref = character.stroke_masks(canvas).to(su.device)
     m = su.opt.draw_samples
-    init = _render_strokes(result.initial_nodes, result.orders, su, m, canvas)
-    opt = _render_strokes(result.nodes, result.orders, su, m, canvas)
+    init = _render_strokes(result.initial_nodes, result.orders, su, m, canvas, result.schedule)
+    opt = _render_strokes(result.nodes, result.orders, su, m, canvas, result.schedule)
     return {
         "reference": composite(ref),
         "initial": composite(init),

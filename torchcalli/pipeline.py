@@ -81,6 +81,7 @@ def _trajectory_json(result) -> str:
         "units": {"strokes": "mm", "t_s": "s", "nodes_mm": "mm"},
         "strokes": result.trajectory.cpu().tolist(),  # (S, M, 3): x, y, z per sample
         "t_s": result.times.cpu().tolist(),  # (S, M)
+        "schedule": result.schedule.to_dict(),  # dipped before each stroke, writing speed
         "orders": result.orders.cpu().tolist(),  # (S,)
         "nodes_mm": [n.cpu().tolist() for n in result.node_list()],  # per stroke (3, N+1)
     }
@@ -148,7 +149,7 @@ def run(cfg, out_dir: Path) -> dict:
         from torchcalli.robot import write_robot_outputs
 
         metrics["robot"] = write_robot_outputs(
-            list(result.trajectory), app.robot, out_dir / "robot"
+            list(result.trajectory), app.robot, out_dir / "robot", result.schedule
         )
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, ensure_ascii=False, indent=2))
     print(_summary_table(metrics), flush=True)

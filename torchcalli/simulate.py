@@ -49,9 +49,17 @@ from torchcalli.render import (
     render_footprint,
     splat_params,
 )
+from torchcalli.schedule import Schedule
 from torchcalli.traj import OrderBatch
 
-__all__ = ["simulate", "render_points", "render_jacobian", "as_brush", "stack_strokes"]
+__all__ = [
+    "simulate",
+    "render_points",
+    "render_jacobian",
+    "as_brush",
+    "stack_strokes",
+    "stroke_footprints",
+]
 
 
 def as_brush(brush: object = None):
@@ -139,6 +147,48 @@ def stack_strokes(trajectory: Tensor | Sequence[Tensor]) -> tuple[Tensor, list[i
     return torch.stack([t.to(dtype) for t in padded]), lengths
 
 
+def stroke_footprints(
+    points: Tensor,
+    brush,
+    schedule: Schedule | None = None,
+    init_state: Tensor | None = None,
+    lengths: Sequence[int] | None = None,
+) -> tuple[Footprint, Tensor]:
+    """The marks of S strokes written in order, dipping as the schedule says.
+
+    Args:
+        points: (S, M, 3) mm, the strokes in writing order.
+        brush: a brush object.
+        schedule: when the brush is dipped; None: before every stroke. A stroke
+            not dipped starts from the previous stroke's final brush state.
+        init_state: (S, 7) start states instead (only without a carrying schedule).
+        lengths: S real lengths M_s <= M (padded strokes): a carried state is taken
+            at the previous stroke's last real sample.
+    Returns:
+        Footprint with (S, M) fields and the states (S, M, 7).
+    """
+    if schedule is None or schedule.all_dipped:
+        return brush.footprints(points, init_state)
+    schedule.check_strokes(points.shape[0])
+    if init_state is not None:
+        raise TorchcalliError("give either init_state or a schedule that carries the brush state")
+    lengths = [points.shape[1]] * points.shape[0] if lengths is None else list(lengths)
+    fps, states, state = [], [], None
+    for s in range(points.shape[0]):  # stroke s starts where stroke s-1 left the brush
+        fp, st = brush.footprints(points[s : s + 1], None if schedule.dipped[s] else state)
+        fps.append(fp)
+        states.append(st)
+        state = st[:, lengths[s] - 1]
+    joined = Footprint(
+        fps[0].shape,
+        *(
+            torch.cat([getattr(f, k) for f in fps])
+            for k in ("root", "direction", "width", "length")
+        ),
+    )
+    return joined, torch.cat(states)
+
+
 def render_points(
     points: Tensor,
     brush: object = None,
@@ -169,6 +219,7 @@ def simulate(
     canvas: Canvas | None = None,
     init_state: Tensor | None = None,
     splat: SplatConfig | None = None,
+    schedule: Schedule | None = None,
 ) -> Tensor:
     """Draw strokes with a virtual brush, one image per stroke.
 
@@ -183,6 +234,9 @@ def simulate(
             (every stroke freshly dipped). Pass ``states[:, -1]`` of a previous
             stroke from ``brush.footprints`` to write without dipping.
         splat: rasteriser settings (default :class:`SplatConfig`).
+        schedule: the :class:`~torchcalli.schedule.Schedule` of the strokes: a stroke
+            not dipped starts from the previous stroke's final state. None: every
+            stroke freshly dipped (or ``init_state``).
     Returns:
         (S, H, W) ink in [0, 1], differentiable in the trajectory. Composite a
         character with ``1 - prod(1 - ink, dim=0)``.
@@ -190,7 +244,7 @@ def simulate(
     points, lengths = stack_strokes(trajectory)
     brush = as_brush(brush)
     canvas = _as_canvas(canvas)
-    fp, _ = brush.footprints(points, init_state)
+    fp, _ = stroke_footprints(points, brush, schedule, init_state, lengths)
     if min(lengths) < points.shape[1]:
         # the padding repeats the last sample after the stroke's end: the brush's
         # recurrence is causal, so real samples are unchanged; padded marks paint nothing

@@ -26,8 +26,7 @@ ink_stone:                # in the PAPER frame
   surface_z_mm: -10.0     # ink surface 10 mm above the paper
   radius_mm: 40.0
 
-dip:                      # paper, "Improving the Sim2Real Gap"
-  every: 1                # dip before every stroke (0: never)
+dip:                      # paper, "Improving the Sim2Real Gap"; when: schedule.dip_every
   press_depth_mm: 8.0     # push down heavily to flatten the tip
   press_dwell_s: 0.5
   wipe_depth_mm: 2.0      # then to the stone's edge...
@@ -37,7 +36,6 @@ dip:                      # paper, "Improving the Sim2Real Gap"
   start_angle_rad: 0.0
 
 motion:
-  write_speed_mm_s: 20.0
   transit_speed_mm_s: 100.0
   approach_speed_mm_s: 10.0
   dip_speed_mm_s: 20.0

@@ -79,10 +79,10 @@ class DipConfig:
 
     Press down heavily at the stone's centre to flatten the tip, then move to the
     stone's edge in ``directions`` directions with extents falling linearly from
-    ``extent_first`` to ``extent_last`` (fractions of the stone's radius).
+    ``extent_first`` to ``extent_last`` (fractions of the stone's radius). Which
+    strokes are dipped is the writing schedule's (:mod:`torchcalli.schedule`).
     """
 
-    every: int = 1  # dip before every `every`-th stroke (0: never)
     press_depth_mm: float = 8.0  # below the ink surface
     press_dwell_s: float = 0.5
     wipe_depth_mm: float = 2.0  # below the ink surface while moving to the edge
@@ -94,9 +94,8 @@ class DipConfig:
 
 @dataclass
 class MotionConfig:
-    """Speeds and heights of the writing program."""
+    """Speeds and heights of the writing program (the writing speed is the schedule's)."""
 
-    write_speed_mm_s: float = 20.0  # the paper: "relatively slow end-effector velocity"
     transit_speed_mm_s: float = 100.0
     approach_speed_mm_s: float = 10.0  # descending to the paper and lifting off
     dip_speed_mm_s: float = 20.0

@@ -23,6 +23,7 @@ from torchcalli.robot.config import RobotConfig, as_robot_config
 from torchcalli.robot.ik import JointTrajectory, plan_joints, trajectory_report
 from torchcalli.robot.program import SEGMENTS, WRITE, build_program, paper_pose, paper_to_base
 from torchcalli.robot.urdf import RobotModel, load_robot
+from torchcalli.schedule import Schedule
 
 __all__ = [
     "FILES",
@@ -47,19 +48,20 @@ HAIR_RGBA = (20, 20, 20, 255)
 
 
 def plan_character(
-    trajectory: list[Tensor] | Tensor, cfg: RobotConfig
+    trajectory: list[Tensor] | Tensor, cfg: RobotConfig, schedule: Schedule | None = None
 ) -> tuple[RobotModel, JointTrajectory, dict]:
     """Program, IK and checks for one character's strokes.
 
     Args:
         trajectory: S tensors (M_s, 3) mm (or one (S, M, 3) tensor), paper frame.
         cfg: the workcell.
+        schedule: dips and writing speed (None: dip before every stroke, 20 mm/s).
     Returns:
         The robot model, the retimed :class:`JointTrajectory` and a summary dict.
     """
     model = load_robot(cfg)
     home_tip = model.fk(model.home[None])[0, :3, 3]
-    program = build_program(trajectory, cfg, start_mm=home_tip)
+    program = build_program(trajectory, cfg, start_mm=home_tip, schedule=schedule)
     traj = plan_joints(program, model, cfg.ik)
     program = traj.program
     write_steps = (program.segment[1:] == WRITE).nonzero().flatten() + 1
@@ -246,7 +248,10 @@ def scene_glb(traj: JointTrajectory, model: RobotModel, cfg: RobotConfig) -> byt
 
 
 def write_robot_outputs(
-    trajectory: list[Tensor] | Tensor, cfg: RobotConfig | Mapping, out_dir: str | Path
+    trajectory: list[Tensor] | Tensor,
+    cfg: RobotConfig | Mapping,
+    out_dir: str | Path,
+    schedule: Schedule | None = None,
 ) -> dict:
     """Plan the robot's writing of a character and write its files.
 
@@ -259,12 +264,13 @@ def write_robot_outputs(
             tensor), the optimised strokes.
         cfg: a :class:`RobotConfig` or its Hydra node (``cfg.robot``).
         out_dir: the folder for the files (``<run_dir>/robot``).
+        schedule: dips and writing speed, the result's (``Result.schedule``).
     Returns:
         The summary: waypoints, duration, dips, IK errors, limit margins, files.
     """
     cfg = as_robot_config(cfg)
     out_dir = Path(out_dir)
-    model, traj, summary = plan_character(trajectory, cfg)
+    model, traj, summary = plan_character(trajectory, cfg, schedule)
     contents: dict[str, str | bytes] = {
         "joint_trajectory.csv": joint_csv(traj),
         "program.npz": program_npz(traj, model, cfg),

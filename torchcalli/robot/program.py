@@ -20,6 +20,7 @@ from torch import Tensor
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.config import PaperConfig, RobotConfig
 from torchcalli.robot.urdf import rpy_to_matrix
+from torchcalli.schedule import MIN_STEP_MM, Schedule
 
 __all__ = [
     "APPROACH",
@@ -38,8 +39,6 @@ __all__ = [
 #: Segment labels, indexed by ``Program.segment``.
 SEGMENTS = ("approach", "write", "lift", "dip", "transit")
 APPROACH, WRITE, LIFT, DIP, TRANSIT = range(len(SEGMENTS))
-#: A step shorter than this takes the time of this distance, so time always advances.
-MIN_STEP_MM = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -199,7 +198,6 @@ class _Waypoints:
 def _check(cfg: RobotConfig) -> None:
     m, d, stone = cfg.motion, cfg.dip, cfg.ink_stone
     positive = {
-        "motion.write_speed_mm_s": m.write_speed_mm_s,
         "motion.transit_speed_mm_s": m.transit_speed_mm_s,
         "motion.approach_speed_mm_s": m.approach_speed_mm_s,
         "motion.dip_speed_mm_s": m.dip_speed_mm_s,
@@ -212,10 +210,10 @@ def _check(cfg: RobotConfig) -> None:
             raise TorchcalliError(f"robot.{name} must be a finite number > 0, got {value}")
     if len(stone.center_mm) != 2:
         raise TorchcalliError(f"robot.ink_stone.center_mm needs (x, y), got {stone.center_mm}")
-    if d.every < 0 or d.directions < 1 or d.press_dwell_s < 0:
+    if d.directions < 1 or d.press_dwell_s < 0:
         raise TorchcalliError(
-            "robot.dip: every must be >= 0, directions >= 1 and press_dwell_s >= 0, "
-            f"got {d.every}, {d.directions}, {d.press_dwell_s}"
+            "robot.dip: directions must be >= 1 and press_dwell_s >= 0, "
+            f"got {d.directions}, {d.press_dwell_s}"
         )
     if not (0 < d.extent_last <= 1 and 0 < d.extent_first <= 1):
         raise TorchcalliError(
@@ -273,7 +271,10 @@ def _dip(w: _Waypoints, cfg: RobotConfig, stroke: int) -> None:
 
 
 def build_program(
-    trajectory: list[Tensor] | Tensor, cfg: RobotConfig, start_mm: Tensor | None = None
+    trajectory: list[Tensor] | Tensor,
+    cfg: RobotConfig,
+    start_mm: Tensor | None = None,
+    schedule: Schedule | None = None,
 ) -> Program:
     """The whole writing program of a character.
 
@@ -285,13 +286,18 @@ def build_program(
         start_mm: (3,) mm, base frame, where the brush tip starts and returns
             (e.g. the tip at the home configuration); None: above the first
             stroke's start at the safe height.
+        schedule: when to dip and how fast to write (:mod:`torchcalli.schedule`);
+            None: dip before every stroke, write at 20 mm/s.
     Returns:
-        The :class:`Program`, K waypoints. Strokes are written at
-        ``motion.write_speed_mm_s`` along their 3-D path; straight moves get a
-        waypoint every ``motion.step_mm`` at their own speeds.
+        The :class:`Program`, K waypoints. Strokes are written at the schedule's
+        speed along their 3-D path, each stroke's samples at
+        ``schedule.times`` after its first; straight moves get a waypoint every
+        ``motion.step_mm`` at their own speeds.
     """
     strokes = _check_strokes(trajectory)
     _check(cfg)
+    schedule = Schedule.build(len(strokes)) if schedule is None else schedule
+    schedule.check_strokes(len(strokes))
     pose = paper_pose(cfg.paper)
     m = cfg.motion
     safe = -float(m.safe_height_mm)
@@ -302,14 +308,14 @@ def build_program(
         start = (start_mm - pose[:3, 3]) @ pose[:3, :3]  # base -> paper
     w = _Waypoints(start, stroke=0)
     for s, points in enumerate(strokes):
-        if cfg.dip.every > 0 and s % cfg.dip.every == 0:
+        if schedule.dipped[s]:
             _dip(w, cfg, s)
         first, last = points[0], points[-1]
         above_first = torch.cat((first[:2], first.new_tensor([safe])))
         above_last = torch.cat((last[:2], last.new_tensor([safe])))
         w.line(above_first, m.transit_speed_mm_s, m.step_mm, TRANSIT, s)
         w.line(first, m.approach_speed_mm_s, m.step_mm, APPROACH, s)
-        w.path(points[1:], m.write_speed_mm_s, WRITE, s)
+        w.path(points[1:], schedule.write_speed_mm_s, WRITE, s)
         w.line(above_last, m.approach_speed_mm_s, m.step_mm, LIFT, s)
     w.line(start, m.transit_speed_mm_s, m.step_mm, TRANSIT, -1)
 

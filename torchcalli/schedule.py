@@ -1,0 +1,125 @@
+"""The writing schedule: when the brush is dipped, and the time of every sample.
+
+One fact, read by everyone who needs it: the optimiser (which strokes start from
+a freshly dipped brush and which carry the previous stroke's brush state), the
+simulation, the robot's writing program (where it goes to the ink stone, how fast
+it writes) and the writing twin. Times follow the 3-D path of the brush tip at
+the writing speed, as the robot executes it (paper, "Improving the Sim2Real Gap":
+a slow, constant end-effector speed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from torchcalli.errors import TorchcalliError
+
+__all__ = ["MIN_STEP_MM", "Schedule", "ScheduleConfig"]
+
+#: A step shorter than this takes the time of this distance, so time always advances.
+MIN_STEP_MM = 1e-3
+
+
+@dataclass
+class ScheduleConfig:
+    """``schedule:`` of every entry point.
+
+    Attributes:
+        dip_every: dip the brush in ink before every ``dip_every``-th stroke (1: before
+            each stroke, the paper's practice; 0: only before the first, so every
+            later stroke starts from the previous stroke's final brush state).
+        write_speed_mm_s: speed of the brush tip along its 3-D path while writing
+            (the paper: "relatively slow end-effector velocity").
+    """
+
+    dip_every: int = 1
+    write_speed_mm_s: float = 20.0
+
+    def check(self) -> None:
+        """Raise :class:`TorchcalliError` for an impossible setting."""
+        if isinstance(self.dip_every, bool) or not isinstance(self.dip_every, int):
+            raise TorchcalliError(
+                f"schedule.dip_every must be a whole number, got {self.dip_every!r}"
+            )
+        if self.dip_every < 0:
+            raise TorchcalliError(
+                f"schedule.dip_every must be >= 0 (0: dip once), got {self.dip_every}"
+            )
+        v = self.write_speed_mm_s
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, (int, float))
+            or not (math.isfinite(v) and v > 0)
+        ):
+            raise TorchcalliError(f"schedule.write_speed_mm_s must be a number > 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """The schedule of one character's S strokes.
+
+    Attributes:
+        dipped: S booleans, the brush is dipped in ink right before stroke s
+            (always True for the first stroke: the brush starts loaded).
+        write_speed_mm_s: tip speed along the 3-D path while writing.
+    """
+
+    dipped: tuple[bool, ...]
+    write_speed_mm_s: float = 20.0
+
+    @classmethod
+    def build(cls, strokes: int, cfg: ScheduleConfig | None = None) -> Schedule:
+        """The schedule a config gives a character of ``strokes`` strokes."""
+        cfg = ScheduleConfig() if cfg is None else cfg
+        cfg.check()
+        every = int(cfg.dip_every)
+        dipped = tuple(s == 0 or (every > 0 and s % every == 0) for s in range(int(strokes)))
+        return cls(dipped=dipped, write_speed_mm_s=float(cfg.write_speed_mm_s))
+
+    def __len__(self) -> int:
+        return len(self.dipped)
+
+    @property
+    def all_dipped(self) -> bool:
+        """Every stroke starts from a freshly dipped brush: strokes are independent."""
+        return all(self.dipped)
+
+    def check_strokes(self, strokes: int) -> None:
+        """Raise :class:`TorchcalliError` unless the schedule covers ``strokes`` strokes."""
+        if len(self) != strokes:
+            raise TorchcalliError(
+                f"the schedule covers {len(self)} strokes but the trajectory has {strokes}"
+            )
+
+    def times(self, points: Tensor) -> Tensor:
+        """Time stamps of the samples of each stroke, from its first sample.
+
+        Args:
+            points: (S, M, 3) mm dense trajectory.
+        Returns:
+            (S, M) s: 3-D arc length (each step at least MIN_STEP_MM) over the
+            writing speed; the robot's writing program uses the same rule.
+        """
+        step = (points[:, 1:] - points[:, :-1]).norm(dim=-1).clamp_min(MIN_STEP_MM)
+        zero = torch.zeros_like(step[:, :1])
+        return torch.cat((zero, step.cumsum(1)), dim=1) / self.write_speed_mm_s
+
+    def to_dict(self) -> dict:
+        """Plain JSON: ``{"dipped": [...], "write_speed_mm_s": v}``."""
+        return {"dipped": list(self.dipped), "write_speed_mm_s": self.write_speed_mm_s}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Schedule:
+        """The inverse of :meth:`to_dict`."""
+        try:
+            dipped = tuple(bool(v) for v in data["dipped"])
+            speed = float(data["write_speed_mm_s"])
+        except (KeyError, TypeError, ValueError):
+            raise TorchcalliError(f"not a writing schedule: {data!r}") from None
+        if not dipped or not (math.isfinite(speed) and speed > 0):
+            raise TorchcalliError(f"not a writing schedule: {data!r}")
+        return cls(dipped=dipped, write_speed_mm_s=speed)
