@@ -118,3 +118,24 @@ def test_unknown_group_option_is_one_line(tmp_path):
     done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and "dynamic, simple" in done.stderr
+
+
+@pytest.mark.parametrize("preset", sorted(p.stem for p in (REPO / "conf" / "twin").glob("*.yaml")))
+def test_every_twin_preset_composes_and_builds(preset):
+    from hydra import compose as compose_job
+    from hydra.core.config_store import ConfigStore
+
+    from torchcalli.twin import EFFECTS, TwinConfig, as_twin_config
+
+    ConfigStore.instance().store(name="twin_only", node={"defaults": [{"twin": preset}]})
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
+        cfg = compose_job(config_name="twin_only")
+    twin = as_twin_config(cfg.twin)
+    assert isinstance(twin, TwinConfig) and twin.name == preset
+    on = twin.enabled
+    if preset == "ideal":
+        assert on == []
+    elif preset == "realistic":
+        assert on == list(EFFECTS)
+    else:
+        assert on == [preset]

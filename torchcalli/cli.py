@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import re
 import sys
+import types
+import typing
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TypeVar
@@ -64,18 +67,56 @@ def check_group_choices(argv: Sequence[str], conf_dir: str | Path) -> None:
                 )
 
 
-def prepare_argv(keys: Sequence[str] = ("char",), conf_dir: str | Path | None = None) -> None:
-    """Prepare ``sys.argv`` for Hydra: quote string values, check group options.
+def _field_type(schema: type, name: str):
+    hint = typing.get_type_hints(schema)[name]
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    return args[0] if typing.get_origin(hint) in (typing.Union, types.UnionType) else hint
 
-    A wrong group option prints one line and exits with code 2.
+
+def check_override_keys(argv: Sequence[str], schema: type) -> None:
+    """Refuse ``a.b.c=value`` where ``a.b.c`` is not a setting of the dataclass ``schema``.
+
+    Hydra refuses an unknown key with a multi-line message and exit code 1; this
+    names the settings there are, on one line. Keys under a field that is not a
+    dataclass (``Any``, dicts), Hydra's own and ``+``-added keys are left to Hydra.
+    """
+    for arg in argv:
+        m = re.match(r"^([\w.]+)=", arg)
+        if not m or m.group(1).split(".")[0] == "hydra":
+            continue
+        node, parts = schema, m.group(1).split(".")
+        for i, part in enumerate(parts):
+            if not dataclasses.is_dataclass(node):
+                break
+            known = {f.name for f in dataclasses.fields(node)} - {"defaults"}
+            if part not in known:
+                where = ".".join(parts[:i]) or "the top level"
+                raise TorchcalliError(
+                    f"unknown setting {'.'.join(parts[: i + 1])}: {where} has "
+                    f"{', '.join(sorted(known))}"
+                )
+            node = _field_type(node, part)
+
+
+def prepare_argv(
+    keys: Sequence[str] = ("char",),
+    conf_dir: str | Path | None = None,
+    schema: type | None = None,
+) -> None:
+    """Prepare ``sys.argv`` for Hydra: quote string values, check group options and keys.
+
+    A wrong group option or an unknown setting of ``schema`` prints one line and
+    exits with code 2.
     """
     sys.argv[1:] = quote_overrides(sys.argv[1:], keys)
-    if conf_dir is not None:
-        try:
+    try:
+        if conf_dir is not None:
             check_group_choices(sys.argv[1:], conf_dir)
-        except TorchcalliError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            sys.exit(2)
+        if schema is not None:
+            check_override_keys(sys.argv[1:], schema)
+    except TorchcalliError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
 
 
 def user_errors(fn: Callable[..., T]) -> Callable[..., T]:

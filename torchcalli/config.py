@@ -26,6 +26,7 @@ __all__ = [
     "CanvasConfig",
     "DataConfig",
     "OptimizeConfig",
+    "Sim2RealConfig",
     "AppConfig",
     "to_app_config",
     "resolve_device",
@@ -77,6 +78,14 @@ class OptimizeConfig:
 
 
 @dataclass
+class Sim2RealConfig:
+    """``sim2real:``: the world as a diagnosis found it, for the optimiser to plan for."""
+
+    # effects.yaml of scripts/diagnose.py (DIR/diagnosis/effects.yaml); null: the model alone
+    effects: str | None = None
+
+
+@dataclass
 class AppConfig:
     """Top level of ``conf/config.yaml``.
 
@@ -96,6 +105,7 @@ class AppConfig:
     splat: SplatConfig = field(default_factory=SplatConfig)
     brush: Any = MISSING
     robot: RobotConfig = field(default_factory=RobotConfig)
+    sim2real: Sim2RealConfig = field(default_factory=Sim2RealConfig)
 
     def __post_init__(self) -> None:
         self.brush = _brush_config(self.brush)
@@ -169,3 +179,6 @@ def register_configs() -> None:
     cs.store(group="brush", name="simple_schema", node=SimpleBrushConfig)
     cs.store(group="brush", name="dynamic_schema", node=DynamicBrushConfig)
     cs.store(group="robot", name="panda_schema", node=RobotConfig)
+    from torchcalli.twin import TwinConfig  # the twin's effects pull in pybullet: load late
+
+    cs.store(group="twin", name="twin_schema", node=TwinConfig)

@@ -391,6 +391,7 @@ class Setup:
     splat: SplatConfig
     canvas: Canvas
     device: torch.device
+    effects: tuple = ()  # fitted sim-to-real effects [(effect, values)], in the brush
 
 
 def setup(cfg) -> Setup:
@@ -402,15 +403,34 @@ def setup(cfg) -> Setup:
     app.schedule.check()
     device = resolve_device(app.device)
     torch.manual_seed(app.seed)
+    brush, effects = build_brush(app.brush), ()
+    if app.sim2real.effects:
+        # plan for the world the diagnosis found: its effects wrap the brush, and the
+        # image effects change the reference aimed at (torchcalli.sim2real.catalog)
+        from torchcalli.sim2real.catalog import EffectBrush, load_effects
+
+        effects = tuple(load_effects(app.sim2real.effects))
+        speed = app.schedule.write_speed_mm_s
+        lift = app.robot.motion.approach_speed_mm_s
+        brush = EffectBrush(brush, list(effects), speed, app.canvas.size_mm, lift)
     return Setup(
         app=app,
         opt=opt,
         solver=solver,
-        brush=build_brush(app.brush),
+        brush=brush,
         splat=app.splat,
         canvas=app.canvas.canvas(),
         device=device,
+        effects=effects,
     )
+
+
+def aimed_references(references: Tensor, su: Setup, canvas: Canvas) -> Tensor:
+    """The stroke images (S, H, W) to aim for: the references, or what the fitted
+    image effects (ink spreading on the paper) turn into them."""
+    for effect, values in su.effects:
+        references = effect.compensate_reference(references, values, canvas.mm_per_px)
+    return references
 
 
 def _dense(nodes: Tensor, orders: Tensor, m: int) -> Tensor:
@@ -569,6 +589,7 @@ def _metrics(character, su, nodes, nodes0, orders, reference, initial, optimized
         "char": character.char,
         "codepoint": character.codepoint,
         "brush": su.app.brush.kind,
+        "sim2real_effects": [e.describe(v.tolist()) | {"name": e.name} for e, v in su.effects],
         "schedule": schedule.to_dict(),
         "iou": {
             "initial": float(iou(composite(initial), composite(reference))),
@@ -590,9 +611,17 @@ def _metrics(character, su, nodes, nodes0, orders, reference, initial, optimized
     }
 
 
-def optimize_loaded(characters: list[Character], su: Setup, writer=None) -> list[Result]:
-    """Optimise loaded characters with a :func:`setup`; one LM batch when dipping."""
-    return _run(characters, su, writer, solve=True)
+def optimize_loaded(
+    characters: list[Character], su: Setup, writer=None, references: list[Tensor] | None = None
+) -> list[Result]:
+    """Optimise loaded characters with a :func:`setup`; one LM batch when dipping.
+
+    Args:
+        references: per character (S, H, W) stroke images to paint on the
+            optimisation canvas instead of the glyph's (e.g. another simulation's
+            strokes); None: the glyphs. Metrics still compare with the glyphs.
+    """
+    return _run(characters, su, writer, solve=True, references=references)
 
 
 def initial_result(character: Character, su: Setup) -> Result:
@@ -600,13 +629,21 @@ def initial_result(character: Character, su: Setup) -> Result:
     return _run([character], su, None, solve=False)[0]
 
 
-def _run(characters: list[Character], su: Setup, writer, solve: bool) -> list[Result]:
+def _run(
+    characters: list[Character], su: Setup, writer, solve: bool, references=None
+) -> list[Result]:
     t0 = time.perf_counter()
     medians, refs, dipped, spans = [], [], [], []
-    for ch in characters:
+    for c, ch in enumerate(characters):
         spans.append(range(len(medians), len(medians) + len(ch)))
         medians += ch.medians_mm(su.canvas)
-        refs.append(ch.stroke_masks(su.canvas))
+        ref = ch.stroke_masks(su.canvas) if references is None else references[c].cpu()
+        if tuple(ref.shape) != (len(ch), *su.canvas.shape):
+            raise TorchcalliError(
+                f"references of {ch.char} must be (S, H, W) = ({len(ch)}, {su.canvas.pixels}, "
+                f"{su.canvas.pixels}), got {tuple(ref.shape)}"
+            )
+        refs.append(aimed_references(ref.float(), su, su.canvas))
         dipped += schedule_of(ch, su).dipped
     references = torch.cat(refs).to(su.device)
     t_setup = time.perf_counter() - t0

@@ -15,7 +15,17 @@ from torchcalli.config import AppConfig, to_app_config
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write, atomic_write_text
 
-__all__ = ["run", "write_png", "ink_to_gray", "overlay", "summary_panel", "discard_run_dir"]
+__all__ = [
+    "run",
+    "load_run",
+    "write_outputs",
+    "write_metrics",
+    "write_png",
+    "ink_to_gray",
+    "overlay",
+    "summary_panel",
+    "discard_run_dir",
+]
 
 log = logging.getLogger("torchcalli")
 
@@ -71,6 +81,47 @@ def discard_run_dir(out_dir: Path) -> None:
         return
     if all(p.name == ".hydra" or p.suffix == ".log" for p in out_dir.iterdir()):
         shutil.rmtree(out_dir, ignore_errors=True)
+
+
+def load_run(run_dir: str | Path):
+    """The Result and the configuration of a run directory of ``scripts/optimize.py``.
+
+    Args:
+        run_dir: the folder holding ``result.pt`` (and Hydra's ``.hydra/config.yaml``).
+    Returns:
+        (Result, AppConfig): the configuration the run was made with; without
+        ``.hydra/config.yaml``, the defaults with the result's brush kind.
+    """
+    from omegaconf import OmegaConf
+
+    from torchcalli.optimize import Result
+
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise TorchcalliError(
+            f"run_dir {run_dir} is not a folder: pass the run directory of scripts/optimize.py"
+        )
+    if not (run_dir / "result.pt").is_file():
+        raise TorchcalliError(
+            f"{run_dir} holds no result.pt: run python scripts/optimize.py first, or pass its "
+            "output folder"
+        )
+    result = Result.load(run_dir / "result.pt")
+    saved = run_dir / ".hydra" / "config.yaml"
+    if saved.is_file():
+        try:
+            cfg = OmegaConf.load(saved)
+        except Exception as exc:  # yaml's parser errors
+            raise TorchcalliError(f"cannot read {saved}: {str(exc).splitlines()[0]}") from None
+        try:
+            app = to_app_config(cfg)
+        except TorchcalliError as exc:
+            raise TorchcalliError(
+                f"{saved}: {exc} (a run of another torchcalli version?)"
+            ) from None
+    else:
+        app = to_app_config({"brush": {"kind": result.metrics.get("brush", "dynamic")}})
+    return result, app
 
 
 def _trajectory_json(result) -> str:
@@ -136,7 +187,7 @@ def run(cfg, out_dir: Path) -> dict:
         else:
             result = initial_result(character, su)
         images = render_result(result, character, su)
-        _write_outputs(out_dir, result, images)
+        write_outputs(out_dir, result, images)
         if writer is not None:
             for name in ("initial", "optimized"):
                 writer.add_image(f"character/{name}", images[name][None], 0, dataformats="CHW")
@@ -151,13 +202,13 @@ def run(cfg, out_dir: Path) -> dict:
         metrics["robot"] = write_robot_outputs(
             list(result.trajectory), app.robot, out_dir / "robot", result.schedule
         )
-    atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, ensure_ascii=False, indent=2))
+    write_metrics(out_dir, metrics)
     print(_summary_table(metrics), flush=True)
     print(f"outputs: {out_dir}", flush=True)
     return metrics
 
 
-def _write_outputs(out_dir: Path, result, images: dict[str, Tensor]) -> None:
+def write_outputs(out_dir: Path, result, images: dict[str, Tensor]) -> None:
     """Images at the evaluation resolution, per-stroke images, tensors and JSON."""
     ref, init, opt = images["reference"], images["initial"], images["optimized"]
     write_png(out_dir / "reference.png", ink_to_gray(ref))
@@ -172,3 +223,8 @@ def _write_outputs(out_dir: Path, result, images: dict[str, Tensor]) -> None:
             write_png(out_dir / "strokes" / f"{s + 1:02d}_{name}.png", ink_to_gray(img))
     result.save(out_dir / "result.pt")
     atomic_write_text(out_dir / "trajectory.json", _trajectory_json(result))
+
+
+def write_metrics(out_dir: Path, metrics: dict) -> None:
+    """``metrics.json`` of a run."""
+    atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, ensure_ascii=False, indent=2))

@@ -18,10 +18,25 @@ from torch import Tensor
 
 from torchcalli.errors import TorchcalliError
 
-__all__ = ["MIN_STEP_MM", "Schedule", "ScheduleConfig"]
+__all__ = ["MIN_STEP_MM", "Schedule", "ScheduleConfig", "sample_times"]
 
 #: A step shorter than this takes the time of this distance, so time always advances.
 MIN_STEP_MM = 1e-3
+
+
+def sample_times(points: Tensor, speed_mm_s: float) -> Tensor:
+    """Time stamps of dense samples written at a constant tip speed.
+
+    Args:
+        points: (..., M, 3) mm.
+        speed_mm_s: tip speed along the 3-D path.
+    Returns:
+        (..., M) s from the first sample: 3-D arc length, each step at least
+        MIN_STEP_MM, over the speed (the robot's writing program uses the same rule).
+    """
+    step = (points[..., 1:, :] - points[..., :-1, :]).norm(dim=-1).clamp_min(MIN_STEP_MM)
+    zero = torch.zeros_like(step[..., :1])
+    return torch.cat((zero, step.cumsum(-1)), dim=-1) / speed_mm_s
 
 
 @dataclass
@@ -104,9 +119,7 @@ class Schedule:
             (S, M) s: 3-D arc length (each step at least MIN_STEP_MM) over the
             writing speed; the robot's writing program uses the same rule.
         """
-        step = (points[:, 1:] - points[:, :-1]).norm(dim=-1).clamp_min(MIN_STEP_MM)
-        zero = torch.zeros_like(step[:, :1])
-        return torch.cat((zero, step.cumsum(1)), dim=1) / self.write_speed_mm_s
+        return sample_times(points, self.write_speed_mm_s)
 
     def to_dict(self) -> dict:
         """Plain JSON: ``{"dipped": [...], "write_speed_mm_s": v}``."""

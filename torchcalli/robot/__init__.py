@@ -20,6 +20,7 @@ from torchcalli.robot.config import (
 # The kinematics and export modules pull in pytorch-kinematics and trimesh (over a
 # second of start-up): they load on first use, so importing the configs stays cheap.
 _LAZY = {
+    "load_joint_trajectory": "export",
     "plan_character": "export",
     "scene_glb": "export",
     "write_robot_outputs": "export",
@@ -65,6 +66,7 @@ __all__ = [
     "as_robot_config",
     "build_program",
     "default_urdf",
+    "load_joint_trajectory",
     "load_robot",
     "paper_pose",
     "paper_to_base",

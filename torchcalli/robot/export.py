@@ -21,7 +21,14 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write_bytes, atomic_write_text
 from torchcalli.robot.config import RobotConfig, as_robot_config
 from torchcalli.robot.ik import JointTrajectory, plan_joints, trajectory_report
-from torchcalli.robot.program import SEGMENTS, WRITE, build_program, paper_pose, paper_to_base
+from torchcalli.robot.program import (
+    SEGMENTS,
+    WRITE,
+    Program,
+    build_program,
+    paper_pose,
+    paper_to_base,
+)
 from torchcalli.robot.urdf import RobotModel, load_robot
 from torchcalli.schedule import Schedule
 
@@ -30,6 +37,7 @@ __all__ = [
     "format_summary",
     "joint_csv",
     "joint_json",
+    "load_joint_trajectory",
     "plan_character",
     "program_npz",
     "scene_glb",
@@ -245,6 +253,52 @@ def scene_glb(traj: JointTrajectory, model: RobotModel, cfg: RobotConfig) -> byt
     if strokes:
         add(_polylines(strokes), "written_strokes", np.eye(4))
     return scene.export(file_type="glb")
+
+
+def load_joint_trajectory(path: str | Path, joint_names: tuple[str, ...]) -> JointTrajectory:
+    """Read back the joint trajectory of a ``program.npz`` written by :func:`program_npz`.
+
+    Args:
+        path: the ``program.npz`` file (``<run_dir>/robot/program.npz``).
+        joint_names: the model's J joint names.
+    Returns:
+        The :class:`JointTrajectory`, float64 tensors.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {
+                k: torch.from_numpy(data[k].copy()) for k in data.files if k != "segment_names"
+            }
+    except FileNotFoundError:
+        raise TorchcalliError(f"robot program {path} does not exist") from None
+    except Exception as exc:  # a damaged archive: zipfile, pickle or value errors
+        raise TorchcalliError(f"cannot read the robot program {path}: {exc}") from None
+    need = {"t", "position_base_mm", "position_paper_mm", "rotation_base", "segment", "stroke"}
+    need |= {"q", "velocity", "position_error_mm", "orientation_error_deg", "time_scale"}
+    missing = sorted(need - set(arrays))
+    if missing:
+        raise TorchcalliError(f"{path} is not a torchcalli robot program (missing {missing})")
+    if arrays["q"].shape[1] != len(joint_names):
+        raise TorchcalliError(
+            f"{path} has {arrays['q'].shape[1]} joints but the robot model {len(joint_names)}"
+        )
+    program = Program(
+        t=arrays["t"],
+        position=arrays["position_base_mm"],
+        position_paper=arrays["position_paper_mm"],
+        rotation=arrays["rotation_base"],
+        segment=arrays["segment"].long(),
+        stroke=arrays["stroke"].long(),
+    )
+    return JointTrajectory(
+        program=program,
+        q=arrays["q"],
+        velocity=arrays["velocity"],
+        position_error_mm=arrays["position_error_mm"],
+        orientation_error_deg=arrays["orientation_error_deg"],
+        time_scale=arrays["time_scale"],
+        joint_names=tuple(joint_names),
+    )
 
 
 def write_robot_outputs(

@@ -1,0 +1,105 @@
+#!/usr/bin/env python
+"""Write a run's character in the twin world: ``scripts/write_twin.py run_dir=DIR twin=PRESET``.
+
+Reads ``DIR/result.pt`` and the run's configuration (``DIR/.hydra``), executes its
+robot program (``DIR/robot/program.npz``, planned here when absent) in the world
+of the preset (``conf/twin/<preset>.yaml``: ideal, arm, calibration, bristles,
+ink, paper, scan, realistic; override any effect parameter, e.g.
+``twin.calibration.height_mm=-1``) and writes ``DIR/twin/<preset>/``:
+``observed.png`` (the scan: white paper, dark ink, the character box at
+``canvas.eval_pixels``), ``captures/NN.png`` (the page after each stroke) and
+``truth.json`` (the effects, their parameters, the seed). Same seed, same scan.
+A user error prints one line and exits 2, with nothing written.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from torchcalli.cli import prepare_argv, user_errors
+from torchcalli.twin import TwinConfig
+
+
+@dataclass
+class TwinJobConfig:
+    """``scripts/write_twin.py``: a run directory, a world (``twin`` group), a seed."""
+
+    defaults: list[Any] = field(default_factory=lambda: ["_self_", {"twin": "ideal"}])
+    run_dir: str | None = None
+    seed: int = 0
+    twin: TwinConfig = field(default_factory=TwinConfig)
+
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+prepare_argv(("run_dir",), conf_dir=CONF, schema=TwinJobConfig)
+# this job writes only into DIR/twin: no Hydra output folder, no log file
+_QUIET = ("hydra.run.dir=.", "hydra.output_subdir=null")
+_QUIET += ("hydra/job_logging=none", "hydra/hydra_logging=none")
+_given = {arg.split("=")[0] for arg in sys.argv[1:]}
+sys.argv[1:1] = [o for o in _QUIET if o.split("=")[0] not in _given]
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from hydra.utils import to_absolute_path
+from omegaconf import DictConfig
+
+from torchcalli.config import register_configs
+from torchcalli.errors import TorchcalliError
+
+register_configs()
+ConfigStore.instance().store(name="twin_job", node=TwinJobConfig)
+
+
+def write_outputs(out: Path, scan) -> None:
+    """observed.png, captures/NN.png and truth.json into the folder ``out``."""
+    import cv2
+
+    def png(path: Path, image) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if not cv2.imwrite(str(path), image.numpy()):
+            raise OSError(f"could not write {path}")
+
+    png(out / "observed.png", scan.observed)
+    for s, capture in enumerate(scan.captures):
+        png(out / "captures" / f"{s + 1:02d}.png", capture)
+    truth = dict(scan.truth, timings_s=scan.timings)
+    (out / "truth.json").write_text(json.dumps(truth, indent=1, ensure_ascii=False), "utf-8")
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="twin_job")
+@user_errors
+def main(cfg: DictConfig) -> None:
+    from torchcalli.io import atomic_dir
+    from torchcalli.pipeline import load_run
+    from torchcalli.robot.export import load_joint_trajectory
+    from torchcalli.robot.urdf import load_robot
+    from torchcalli.twin import as_twin_config, write_twin
+
+    if not cfg.run_dir:
+        raise TorchcalliError("run_dir is missing: python scripts/write_twin.py run_dir=DIR")
+    run_dir = Path(to_absolute_path(str(cfg.run_dir)))
+    twin = as_twin_config(cfg.twin)
+    result, app = load_run(run_dir)
+    plan = None
+    program = run_dir / "robot" / "program.npz"
+    if program.is_file():  # the run's own robot program
+        model = load_robot(app.robot)
+        plan = (model, load_joint_trajectory(program, model.joint_names))
+    scan = write_twin(result, twin, app, plan, seed=int(cfg.seed))
+    out = run_dir / "twin" / twin.name
+    try:
+        atomic_dir(out, lambda tmp: write_outputs(tmp, scan))
+    except OSError as exc:
+        raise TorchcalliError(f"cannot write {out}: {exc.strerror or exc}") from None
+    on = ", ".join(twin.enabled) or "none"
+    times = ", ".join(f"{k} {v:.1f} s" for k, v in scan.timings.items())
+    print(f"{result.char}: twin '{twin.name}' (effects: {on}), seed {cfg.seed}: {times}")
+    print(f"outputs: {out}")
+
+
+if __name__ == "__main__":
+    main()

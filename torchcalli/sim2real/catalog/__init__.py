@@ -1,0 +1,259 @@
+"""The catalog of candidate unmodelled effects: each a differentiable augmentation of the model.
+
+An effect acts at one stage of the model's writing of a character:
+
+    points (what the brush handle does) -> brush -> footprints (the marks)
+        -> rasteriser -> ink image
+
+``points`` effects change the executed handle path (``tracking_lag``,
+``height_offset``), ``footprint`` effects the marks (``width_scale``,
+``ink_depletion``, ``brush_response``) and ``image`` effects the ink on the page
+or its scan (``paper_bleed``, ``registration``). Each has a few parameters with
+an identity value (no effect), a value to start a fit from and box bounds. A new
+effect is one new module here that subclasses :class:`Effect` and calls
+:func:`register`; the diagnosis fits every registered effect and
+:class:`EffectBrush` plugs the fitted ones into the optimiser.
+
+Parameters arrive batched: ``theta`` (N, k), one row per stroke problem (N = B S
+in the diagnosis, where every (hypothesis, fold) problem has its own values).
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import torch
+from torch import Tensor
+
+from torchcalli.errors import TorchcalliError
+from torchcalli.footprint import Footprint
+
+__all__ = [
+    "CATALOG",
+    "STAGES",
+    "Effect",
+    "EffectBrush",
+    "Param",
+    "Written",
+    "fitted_effects",
+    "get",
+    "load_effects",
+    "register",
+    "save_effects",
+]
+
+STAGES = ("points", "footprint", "image")
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter of an effect.
+
+    Attributes:
+        name: as written in ``diagnosis.json`` and ``effects.yaml``.
+        identity: the value at which the effect does nothing.
+        start: where a fit starts (not the identity where the gradient vanishes there).
+        lower, upper: box bounds.
+        scale: a typical size of the parameter, for the fit's weak prior.
+        unit: for reports.
+    """
+
+    name: str
+    identity: float
+    start: float
+    lower: float
+    upper: float
+    scale: float
+    unit: str = ""
+
+
+@dataclass(frozen=True)
+class Written:
+    """What the stroke problems know about their strokes, for effects that need it.
+
+    Attributes:
+        speed_mm_s: the schedule's writing speed (sample times from the 3-D arc length).
+        carried_mm: (N,) mm of paper written since the last dip before each stroke
+            (0 for a freshly dipped stroke).
+        size_mm: side of the character box.
+        lift_speed_mm_s: how fast the program lifts the brush after a stroke's last
+            sample (the robot's approach speed).
+    """
+
+    speed_mm_s: float
+    carried_mm: Tensor
+    size_mm: float
+    lift_speed_mm_s: float = 10.0
+
+
+class Effect:
+    """One candidate effect. Subclasses set ``name``, ``stage``, ``params``, ``doc``
+    and override the hook of their stage."""
+
+    name: ClassVar[str]
+    stage: ClassVar[str]
+    params: ClassVar[tuple[Param, ...]]
+    doc: ClassVar[str] = ""
+
+    def points(self, points: Tensor, theta: Tensor, written: Written) -> Tensor:
+        """(N, M, 3) mm handle path -> the executed one; theta (N, k)."""
+        raise NotImplementedError
+
+    def footprint(self, fp: Footprint, points: Tensor, theta: Tensor, written: Written):
+        """Marks (N, M) fields -> the marks laid; points (N, M, 3) mm; theta (N, k)."""
+        raise NotImplementedError
+
+    def image(self, ink: Tensor, theta: Tensor, mm_per_px: float) -> Tensor:
+        """(B, H, W) character ink -> the observed; theta (B, k)."""
+        raise NotImplementedError
+
+    def compensate_reference(self, reference: Tensor, values: Tensor, mm_per_px: float) -> Tensor:
+        """The reference (S, H, W) the optimiser should aim for so that, once the
+        effect acts, the ink matches the original; default: unchanged."""
+        return reference
+
+    @property
+    def identity(self) -> Tensor:
+        return torch.tensor([p.identity for p in self.params], dtype=torch.float64)
+
+    def describe(self, values) -> dict:
+        return {p.name: float(v) for p, v in zip(self.params, values, strict=True)}
+
+
+#: name -> effect, in registration order (the modules of this package).
+CATALOG: dict[str, Effect] = {}
+
+_MODULES = (
+    "tracking_lag",
+    "height_offset",
+    "ink_depletion",
+    "paper_bleed",
+    "width_scale",
+    "registration",
+    "brush_response",
+)
+
+
+def register(effect_cls: type[Effect]) -> type[Effect]:
+    """Class decorator: put an effect into the catalog."""
+    effect = effect_cls()
+    if effect.stage not in STAGES:
+        raise TypeError(f"effect {effect.name}: stage must be one of {STAGES}")
+    CATALOG[effect.name] = effect
+    return effect_cls
+
+
+for _m in _MODULES:
+    importlib.import_module(f"torchcalli.sim2real.catalog.{_m}")
+
+
+def get(name: str) -> Effect:
+    """The effect of that name; an unknown name is a user error."""
+    if name not in CATALOG:
+        raise TorchcalliError(f"unknown effect {name!r}: the catalog has {', '.join(CATALOG)}")
+    return CATALOG[name]
+
+
+def fitted_effects(spec) -> list[tuple[Effect, Tensor]]:
+    """``[{"name": ..., "params": {...}}, ...]`` -> [(effect, values (k,))], checked."""
+    if not isinstance(spec, (list, tuple)):
+        raise TorchcalliError("effects must be a list of {name: ..., params: {...}}")
+    out = []
+    for item in spec:
+        if not isinstance(item, dict) or "name" not in item:
+            raise TorchcalliError(f"an effect needs a name and its params, got {item!r}")
+        effect = get(str(item["name"]))
+        params = dict(item.get("params") or {})
+        known = {p.name for p in effect.params}
+        unknown = sorted(set(params) - known)
+        if unknown:
+            raise TorchcalliError(
+                f"effect {effect.name} has no parameter {unknown[0]!r}: it has {', '.join(known)}"
+            )
+        values = []
+        for p in effect.params:
+            v = params.get(p.name, p.identity)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise TorchcalliError(f"effect {effect.name}.{p.name} must be a number, got {v!r}")
+            if not p.lower <= v <= p.upper:
+                raise TorchcalliError(
+                    f"effect {effect.name}.{p.name} = {v} is outside [{p.lower}, {p.upper}]"
+                )
+            values.append(float(v))
+        out.append((effect, torch.tensor(values, dtype=torch.float64)))
+    return out
+
+
+def load_effects(path: str | Path) -> list[tuple[Effect, Tensor]]:
+    """Read an ``effects.yaml`` written by the diagnosis (``{effects: [...]}``)."""
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise TorchcalliError(f"effects file {path} does not exist: run scripts/diagnose.py")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise TorchcalliError(f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict) or "effects" not in data:
+        raise TorchcalliError(f"{path} must hold 'effects: [{{name: ..., params: {{...}}}}]'")
+    return fitted_effects(data["effects"] or [])
+
+
+def save_effects(effects: list[tuple[Effect, Tensor]]) -> str:
+    """The YAML text of fitted effects, as :func:`load_effects` reads it."""
+    import yaml
+
+    doc = {"effects": [{"name": e.name, "params": e.describe(v.tolist())} for e, v in effects]}
+    return yaml.safe_dump(doc, sort_keys=False, allow_unicode=True)
+
+
+class EffectBrush:
+    """A brush with fitted effects: the world as the diagnosis found it.
+
+    Follows the brush protocol (``kind``, ``initial_state``, ``footprints``), so it
+    plugs into ``simulate``, the objective and its fast Jacobian unchanged:
+    ``points`` effects act on the commanded path before the brush, ``footprint``
+    effects on its marks. ``image`` effects act on the reference instead
+    (:meth:`Effect.compensate_reference`).
+    """
+
+    def __init__(
+        self,
+        brush,
+        effects: list[tuple[Effect, Tensor]],
+        speed_mm_s: float,
+        size_mm: float,
+        lift_speed_mm_s: float = 10.0,
+    ):
+        self.brush = brush
+        self.kind = brush.kind
+        self.effects = [(e, v) for e, v in effects if e.stage in ("points", "footprint")]
+        self.speed_mm_s = float(speed_mm_s)
+        self.size_mm = float(size_mm)
+        self.lift_speed_mm_s = float(lift_speed_mm_s)
+
+    def initial_state(self, points: Tensor) -> Tensor:
+        return self.brush.initial_state(points)
+
+    def footprints(self, points: Tensor, init_state: Tensor | None = None):
+        n = points.shape[0]
+        zero = torch.zeros(n, dtype=points.dtype, device=points.device)
+        written = Written(self.speed_mm_s, zero, self.size_mm, self.lift_speed_mm_s)
+
+        def rows(values: Tensor) -> Tensor:
+            return values.to(points)[None].expand(n, -1)
+
+        executed = points
+        for effect, values in self.effects:
+            if effect.stage == "points":
+                executed = effect.points(executed, rows(values), written)
+        fp, states = self.brush.footprints(executed, init_state)
+        for effect, values in self.effects:
+            if effect.stage == "footprint":
+                fp = effect.footprint(fp, executed, rows(values), written)
+        return fp, states

@@ -1,0 +1,226 @@
+"""The model with candidate effects: a batch of hypotheses, each writing the whole character.
+
+Every (hypothesis, fold) problem has its own values of all catalog parameters,
+laid out side by side in one vector ``theta`` (B, P) (:class:`Layout`); the
+parameters of effects a hypothesis does not include sit at their identity and
+are held there by the solver, so one forward pass serves every hypothesis:
+
+    theta (B, P) -> per stroke: points effects -> brush -> footprint effects
+        -> rasteriser -> strokes composited -> image effects -> ink (B, H, W)
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import cv2
+import torch
+from torch import Tensor
+
+from torchcalli.canvas import Canvas
+from torchcalli.footprint import Footprint
+from torchcalli.render import SplatConfig, render_footprint
+from torchcalli.schedule import Schedule
+from torchcalli.sim2real.catalog import CATALOG, Effect, Written
+from torchcalli.simulate import simulate
+
+__all__ = ["Layout", "Scene", "render"]
+
+_FIELDS = ("root", "direction", "width", "length")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each catalog effect's parameters sit in ``theta``."""
+
+    effects: tuple[Effect, ...]
+    slices: tuple[slice, ...]
+
+    @classmethod
+    def of(cls, names=None) -> Layout:
+        names = list(CATALOG) if names is None else list(names)
+        effects, slices, at = [], [], 0
+        for name in names:
+            effect = CATALOG[name]
+            effects.append(effect)
+            slices.append(slice(at, at + len(effect.params)))
+            at += len(effect.params)
+        return cls(tuple(effects), tuple(slices))
+
+    @property
+    def size(self) -> int:
+        return self.slices[-1].stop if self.slices else 0
+
+    def index(self, name: str) -> int:
+        return [e.name for e in self.effects].index(name)
+
+    def column(self, attr: str) -> Tensor:
+        """(P,) float64 of a Param attribute (identity, start, lower, upper, scale)."""
+        return torch.tensor(
+            [getattr(p, attr) for e in self.effects for p in e.params], dtype=torch.float64
+        )
+
+    def mask(self, names) -> Tensor:
+        """(P,) bool: the parameters of the named effects."""
+        out = torch.zeros(self.size, dtype=torch.bool)
+        for name in names:
+            out[self.slices[self.index(name)]] = True
+        return out
+
+    def values(self, theta: Tensor, name: str) -> Tensor:
+        """(..., k) the named effect's columns."""
+        return theta[..., self.slices[self.index(name)]]
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What the model writes and how, for the diagnosis.
+
+    Attributes:
+        trajectory: (S, M, 3) mm, the commanded dense trajectory.
+        schedule: dips and writing speed.
+        brush: the run's brush object.
+        canvas: the diagnosis raster.
+        splat: rasteriser settings.
+    """
+
+    trajectory: Tensor
+    schedule: Schedule
+    brush: object
+    canvas: Canvas
+    splat: SplatConfig | None = None
+    dense: Tensor | None = None
+    dense_canvas: Canvas | None = None
+    lift_speed_mm_s: float = 10.0
+
+    @functools.cached_property
+    def sampling_bias(self) -> Tensor:
+        """(H, W) the model's image minus the simulation the observation is compared with:
+        the ``dense`` trajectory on ``dense_canvas``, area-averaged onto the canvas.
+
+        The fit draws fewer samples on a coarser raster than the run's evaluation;
+        adding this to the observation makes the two comparable to first order in the
+        effects' parameters. 0 without ``dense``.
+        """
+        if self.dense is None:
+            return torch.zeros(self.canvas.shape, dtype=self.trajectory.dtype)
+        canvas = self.dense_canvas or self.canvas
+        with torch.no_grad():
+            fine = simulate(
+                self.dense, self.brush, canvas, splat=self.splat, schedule=self.schedule
+            )
+        fine = (1.0 - torch.prod(1.0 - fine, 0)).double().numpy()
+        coarse = cv2.resize(fine, self.canvas.shape[::-1], interpolation=cv2.INTER_AREA)
+        model = 1.0 - torch.prod(1.0 - self.identity_strokes, 0)
+        return model - torch.from_numpy(coarse).to(model)
+
+    @functools.cached_property
+    def identity_marks(self) -> Footprint:
+        """The model's marks of every stroke, (S, M) fields."""
+        with torch.no_grad():
+            return self.brush.footprints(self.trajectory)[0]
+
+    @functools.cached_property
+    def identity_strokes(self) -> Tensor:
+        """(S, H, W) the model's stroke images, no effect."""
+        with torch.no_grad():
+            return simulate(
+                self.trajectory, self.brush, self.canvas, splat=self.splat, schedule=self.schedule
+            )
+
+    def carried_mm(self) -> Tensor:
+        """(S,) mm written on paper since the last dip, before each stroke."""
+        xy, z = self.trajectory[..., :2], self.trajectory[..., 2]
+        per_stroke = ((xy[:, 1:] - xy[:, :-1]).norm(dim=-1) * (z[:, 1:] > 0)).sum(1)
+        out, total = [], 0.0
+        for s, dipped in enumerate(self.schedule.dipped):
+            total = 0.0 if dipped else total
+            out.append(total)
+            total += float(per_stroke[s])
+        return torch.tensor(out, dtype=self.trajectory.dtype)
+
+
+def render(
+    scene: Scene,
+    layout: Layout,
+    theta: Tensor,
+    active: Tensor | None = None,
+    strokes: Tensor | None = None,
+) -> Tensor:
+    """The character as each problem's effects write it.
+
+    Only what a problem's active effects change is recomputed: a problem without
+    points effects reuses the model's marks, one without points or footprint
+    effects the model's stroke images (cached on the scene).
+
+    Args:
+        scene: the trajectory and the model.
+        layout: the parameter layout of ``theta``.
+        theta: (B, P) parameter values.
+        active: (B, P) bool, the parameters each problem varies (None: all).
+        strokes: (B, S) bool, the strokes each problem writes (None: all).
+    Returns:
+        (B, H, W) ink in [0, 1].
+    """
+    b, s = theta.shape[0], scene.trajectory.shape[0]
+    active = torch.ones_like(theta, dtype=torch.bool) if active is None else active
+    strokes = torch.ones(b, s, dtype=torch.bool) if strokes is None else strokes
+    stage = {
+        name: torch.stack(
+            [
+                active[:, sl].any(1)
+                for e, sl in zip(layout.effects, layout.slices, strict=True)
+                if e.stage == name
+            ]
+            or [torch.zeros(b, dtype=torch.bool)]
+        ).any(0)
+        for name in ("points", "footprint")
+    }
+    redo = (stage["points"] | stage["footprint"]).tolist()
+    images = scene.identity_strokes.to(theta)[None].expand(b, -1, -1, -1)
+    rows = [i for i in range(b) if redo[i]]
+    if rows:
+        idx = torch.tensor(rows)
+        pairs = strokes[idx].nonzero()  # (n, 2): (row among idx, stroke)
+        drawn = _strokes(
+            scene, layout, theta[idx[pairs[:, 0]]], pairs[:, 1], stage["points"][idx[pairs[:, 0]]]
+        )
+        fresh = torch.zeros(len(rows), s, *scene.canvas.shape, dtype=theta.dtype)
+        fresh = fresh.index_put((pairs[:, 0], pairs[:, 1]), drawn)
+        images = torch.cat(
+            [fresh[rows.index(i)][None] if redo[i] else images[i][None] for i in range(b)]
+        )
+    keep = strokes.to(theta)[:, :, None, None]
+    ink = 1.0 - torch.prod(1.0 - images.clamp(0, 1) * keep, dim=1)  # the drawn strokes only
+    for effect, sl in zip(layout.effects, layout.slices, strict=True):
+        if effect.stage == "image":
+            ink = effect.image(ink, theta[:, sl], scene.canvas.mm_per_px)
+    return ink
+
+
+def _strokes(scene: Scene, layout: Layout, theta: Tensor, stroke: Tensor, moved: Tensor) -> Tensor:
+    """(n, H, W) images of strokes ``stroke`` (n,) with parameters theta (n, P)."""
+    if not scene.schedule.all_dipped:
+        raise NotImplementedError("the diagnosis model writes freshly dipped strokes only")
+    points = scene.trajectory.to(theta)[stroke]  # (n, M, 3)
+    written = Written(
+        scene.schedule.write_speed_mm_s,
+        scene.carried_mm().to(theta)[stroke],
+        scene.canvas.size_mm,
+        scene.lift_speed_mm_s,
+    )
+    for effect, sl in zip(layout.effects, layout.slices, strict=True):
+        if effect.stage == "points":
+            points = effect.points(points, theta[:, sl], written)
+    cached = scene.identity_marks  # the model's own marks, where the path is the model's
+    fields = [getattr(cached, k)[stroke].to(theta) for k in _FIELDS]
+    if bool(moved.any()):
+        fresh, _ = scene.brush.footprints(points[moved])
+        for i, k in enumerate(_FIELDS):
+            fields[i] = fields[i].index_put((moved.nonzero().flatten(),), getattr(fresh, k))
+    fp = Footprint(cached.shape, *fields)
+    for effect, sl in zip(layout.effects, layout.slices, strict=True):
+        if effect.stage == "footprint":
+            fp = effect.footprint(fp, points, theta[:, sl], written)
+    return render_footprint(fp, scene.canvas, scene.splat)

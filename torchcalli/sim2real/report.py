@@ -1,0 +1,158 @@
+"""The diagnosis on disk: ``diagnosis.json``, ``report.md`` with its maps, ``effects.yaml``,
+TensorBoard events. Written into a temporary folder and moved into place whole."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from torchcalli.io import atomic_dir
+from torchcalli.pipeline import ink_to_gray
+from torchcalli.sim2real import where
+from torchcalli.sim2real.catalog import save_effects
+
+__all__ = ["FILES", "write_diagnosis", "markdown"]
+
+#: What a diagnosis folder holds.
+FILES = (
+    "diagnosis.json",
+    "report.md",
+    "effects.yaml",
+    "overlay.png",
+    "overlay_fitted.png",
+    "observed.png",
+    "simulated.png",
+    "fitted.png",
+    "strokes.png",
+    "widths.png",
+)
+
+
+def _png(path: Path, image: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"could not write {path}")
+
+
+def _gray(ink: np.ndarray) -> np.ndarray:
+    return ink_to_gray(torch.from_numpy(np.ascontiguousarray(ink)))
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
+
+
+def markdown(report: dict) -> str:
+    """The human report of a ``diagnosis.json`` dict."""
+    v, g, reg = report["verdict"], report["gap"], report["registration"]
+    lines = [
+        f"# Sim-to-real diagnosis: {report['char']}",
+        "",
+        f"**Verdict:** {v['primary']}"
+        + (f" (effects: {', '.join(v['effects'])})" if v["effects"] else ""),
+        "",
+        "## The gap (registered scan against the simulation)",
+        "",
+        f"- IoU {g['iou']:.3f}, pixel error (mean squared ink) {g['pixel_error']['mse']:.4f}, "
+        f"contour distance {g['contour_mm']['mean']:.2f} mm mean, "
+        f"{g['contour_mm']['p95']:.2f} mm p95",
+        f"- ink missing {100 * g['missing_fraction']:.1f} % and extra "
+        f"{100 * g['extra_fraction']:.1f} % of the simulated ink; the scan holds "
+        f"{g['ink_ratio']:.2f} of it",
+        f"- registration: shift ({reg['shift_mm'][0]:.2f}, {reg['shift_mm'][1]:.2f}) mm, "
+        f"rotation {reg['rotation_deg']:.2f} deg, scale {reg['scale']:.4f}; IoU "
+        f"{reg['iou_before']:.3f} before, {reg['iou_after']:.3f} after",
+        "",
+        "![overlay](overlay.png) ![strokes](strokes.png)",
+        "",
+        "Overlay: black where both have ink, green where the scan has ink the simulation "
+        "lacks, red where the simulation's ink is missing from the scan.",
+        "",
+        "## Which effect (held-out strokes)",
+        "",
+        "| effect | parameters | held-out gap before | after | shrink | IoU after |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for e in report["effects"]:
+        params = ", ".join(f"{k} {val:.3g}" for k, val in e["params"].items())
+        lines.append(
+            f"| {e['name']} | {params} | {e['gap_before']:.1f} | {e['gap_after']:.1f} | "
+            f"{100 * e['heldout_shrink']:.0f} % | {e['iou_after']:.3f} |"
+        )
+    chosen = report["chosen"]
+    lines += [
+        "",
+        "Each effect is fitted on half of the strokes and scored on the others "
+        "(summed squared ink error on the pixels the held-out strokes own).",
+    ]
+    if not report["held_out"]:
+        lines.append("A one-stroke character: fitted and scored on the same stroke.")
+    if chosen:
+        lines += [
+            "",
+            f"**Chosen:** {', '.join(chosen['effects'])}: the held-out gap shrinks by "
+            f"{100 * chosen['heldout_shrink']:.0f} %, IoU {chosen['iou_after']:.3f} with the "
+            "effects in the model.",
+            "",
+            "![fitted overlay](overlay_fitted.png)",
+            "",
+            "Plan for them: `python scripts/optimize.py char=... "
+            "sim2real.effects=<this folder>/effects.yaml`.",
+        ]
+    lines += [
+        "",
+        "## Where, per stroke",
+        "",
+        "| stroke | IoU | missing | extra | contour mm | width obs/sim | worst part |",
+        "|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for st in report["where"]:
+        parts = {k: p for k, p in st["parts"].items() if p.get("iou") is not None}
+        worst = min(parts, key=lambda k: parts[k]["iou"]) if parts else "-"
+        lines.append(
+            f"| {st['index'] + 1} | {_fmt(st['iou'])} | {_fmt(st['missing_fraction'])} | "
+            f"{_fmt(st['extra_fraction'])} | {_fmt(st['contour_mm']['mean'])} | "
+            f"{_fmt(st['width_ratio'])} | {worst} |"
+        )
+    lines += ["", "![widths](widths.png)", ""]
+    return "\n".join(lines)
+
+
+def write_diagnosis(out_dir: str | Path, diagnosis, tensorboard: bool = True) -> Path:
+    """Write a :class:`~torchcalli.sim2real.run.Diagnosis` into ``out_dir`` (whole or not)."""
+
+    def fill(tmp: Path) -> None:
+        report = diagnosis.report
+        (tmp / "diagnosis.json").write_text(
+            json.dumps(report, indent=1, ensure_ascii=False), encoding="utf-8"
+        )
+        (tmp / "report.md").write_text(markdown(report), encoding="utf-8")
+        (tmp / "effects.yaml").write_text(save_effects(diagnosis.effects), encoding="utf-8")
+        small = diagnosis.observed_small
+        _png(tmp / "overlay.png", where.overlay_map(diagnosis.aligned, diagnosis.simulated))
+        _png(tmp / "overlay_fitted.png", where.overlay_map(small, diagnosis.fitted))
+        _png(tmp / "observed.png", _gray(diagnosis.aligned))
+        _png(tmp / "simulated.png", _gray(diagnosis.simulated))
+        _png(tmp / "fitted.png", _gray(diagnosis.fitted))
+        _png(tmp / "strokes.png", where.stroke_error_chart(diagnosis.gap))
+        _png(tmp / "widths.png", where.width_chart(diagnosis.gap))
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            writer = SummaryWriter(log_dir=str(tmp / "tensorboard"))
+            try:
+                for e in report["effects"]:
+                    writer.add_scalar(f"heldout_shrink/{e['name']}", e["heldout_shrink"], 0)
+                    writer.add_scalar(f"heldout_gap/{e['name']}", e["gap_after"], 0)
+                writer.add_scalar("gap/iou", report["gap"]["iou"], 0)
+                writer.add_scalar("gap/contour_mm", report["gap"]["contour_mm"]["mean"], 0)
+                for name in ("overlay", "overlay_fitted"):
+                    img = cv2.imread(str(tmp / f"{name}.png"))[:, :, ::-1].copy()
+                    writer.add_image(f"diagnosis/{name}", img, 0, dataformats="HWC")
+            finally:
+                writer.close()
+
+    return atomic_dir(out_dir, fill)

@@ -1,0 +1,218 @@
+"""The diagnosis of one written character: register, measure where, fit which, report how far.
+
+``diagnose(result, app, observed)`` takes a run's result and configuration and
+the observed ink of its writing (a scan read with
+:func:`~torchcalli.sim2real.where.load_scan`) and returns a :class:`Diagnosis`:
+the contract of ``diagnosis.json`` (verdict, gap, effects, where, registration)
+and the images of the report.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from torchcalli.canvas import Canvas
+from torchcalli.optimize import composite
+from torchcalli.sim2real import where
+from torchcalli.sim2real.catalog import CATALOG
+from torchcalli.sim2real.diagnose import DiagnoseConfig, select_effects, stroke_regions
+from torchcalli.sim2real.model import Layout, Scene, render
+from torchcalli.simulate import as_brush, simulate
+
+__all__ = ["Diagnosis", "diagnose", "contrast"]
+
+
+@dataclass(frozen=True, eq=False)
+class Diagnosis:
+    """The diagnosis of one character.
+
+    Attributes:
+        report: plain JSON, the ``diagnosis.json`` contract.
+        simulated: (P, P) simulated ink on the evaluation raster.
+        aligned: (P, P) the observed ink registered onto it.
+        fitted: (H, W) the model with the chosen effects on the diagnosis raster
+            (the simulation when none is chosen), and ``observed_small`` the
+            observation there.
+        gap: the full :func:`~torchcalli.sim2real.where.gap` dict.
+        fits: every hypothesis tried, per round.
+        effects: [(effect, values (k,))] chosen, for ``effects.yaml``.
+    """
+
+    report: dict
+    simulated: np.ndarray
+    aligned: np.ndarray
+    fitted: np.ndarray
+    observed_small: np.ndarray
+    gap: dict
+    fits: list
+    effects: list
+
+
+def contrast(ink: np.ndarray, simulated: np.ndarray) -> np.ndarray:
+    """Stretch observed ink so that its solid ink reads 1: a scan's black is rarely 0.
+
+    The level of solid ink is the 90th percentile of the observation where the
+    simulation is solid (ink > 0.9).
+    """
+    solid = ink[simulated > 0.9]
+    level = float(np.percentile(solid, 90)) if solid.size >= 20 else 1.0
+    return np.clip(ink / max(level, 0.2), 0.0, 1.0)
+
+
+def _resize(image: np.ndarray, pixels: int) -> np.ndarray:
+    if image.shape[0] == pixels:
+        return image
+    return cv2.resize(image, (pixels, pixels), interpolation=cv2.INTER_AREA)
+
+
+def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = None) -> Diagnosis:
+    """Diagnose the gap between a run's simulation and the observed writing.
+
+    Args:
+        result: the run's :class:`~torchcalli.optimize.Result`.
+        app: its :class:`~torchcalli.config.AppConfig` (brush, canvas, splat).
+        observed: (H, W) observed ink in [0, 1] (any resolution, the character box).
+        cfg: diagnosis settings.
+    Returns:
+        :class:`Diagnosis`.
+    """
+    cfg = DiagnoseConfig() if cfg is None else cfg
+    cfg.check()
+    t0 = time.perf_counter()
+    size_mm = float(app.canvas.size_mm)
+    brush = as_brush(app.brush)
+    traj = result.trajectory.detach().cpu().double()
+    schedule = result.schedule
+    eval_canvas = Canvas(size_mm=size_mm, pixels=int(app.canvas.eval_pixels))
+    with torch.no_grad():
+        sim_strokes = simulate(traj, brush, eval_canvas, splat=app.splat, schedule=schedule)
+    simulated = composite(sim_strokes).numpy()
+    reg = where.register(observed, simulated, size_mm, character=result.char)
+    aligned = contrast(reg.aligned, simulated)
+    gap = where.gap(aligned, sim_strokes.numpy(), traj.numpy(), size_mm)
+    t_where = time.perf_counter() - t0
+
+    canvas = Canvas(size_mm=size_mm, pixels=int(cfg.pixels))
+    # a quarter of the samples, as the optimiser draws: marks 2 mm apart blend at 1 mm a pixel
+    sparse = torch.cat((traj[:, :-1:2], traj[:, -1:]), dim=1)
+    lift = float(app.robot.motion.approach_speed_mm_s)
+    scene = Scene(sparse, schedule, brush, canvas, app.splat, traj, eval_canvas, lift)
+    regions = stroke_regions(scene.identity_strokes, canvas, cfg.region_mm)
+    small = torch.from_numpy(_resize(aligned, canvas.pixels))
+    chosen = select_effects(scene, small, regions, gap["character"]["iou"], cfg)
+    layout = Layout.of()
+    theta = layout.column("identity").clone()
+    effects = []
+    if chosen["chosen"] is not None:
+        for name, params in chosen["chosen"].params.items():
+            values = torch.tensor([params[p.name] for p in CATALOG[name].params])
+            theta[layout.slices[layout.index(name)]] = values
+            effects.append((CATALOG[name], values))
+    with torch.no_grad():
+        fitted = render(scene, layout, theta[None])[0].numpy()
+    report = {
+        "char": result.char,
+        "verdict": chosen["verdict"],
+        "gap": {
+            "iou": gap["character"]["iou"],
+            "pixel_error": gap["character"]["pixel_error"],
+            "contour_mm": gap["character"]["contour_mm"],
+            "missing_fraction": gap["character"]["missing_fraction"],
+            "extra_fraction": gap["character"]["extra_fraction"],
+            "ink_ratio": gap["character"]["observed_ink_mm2"]
+            / max(gap["character"]["simulated_ink_mm2"], 1e-9),
+        },
+        "effects": [
+            {
+                "name": f.effects[0],
+                "params": f.params[f.effects[0]],
+                "gap_before": f.heldout_before,
+                "gap_after": f.heldout_after,
+                "heldout_shrink": f.shrink,
+                "iou_after": f.iou_after,
+            }
+            for f in chosen["candidates"]
+        ],
+        "chosen": None
+        if chosen["chosen"] is None
+        else {
+            "effects": list(chosen["chosen"].effects),
+            "params": chosen["chosen"].params,
+            "heldout_shrink": chosen["chosen"].shrink,
+            "iou_after": chosen["chosen"].iou_after,
+        },
+        "held_out": chosen["held_out"],
+        "where": [
+            {k: st[k] for k in ("index", "iou", "missing_fraction", "extra_fraction", "parts")}
+            | {"contour_mm": st["contour_mm"], "width_ratio": st["width"]["ratio_mean"]}
+            for st in gap["strokes"]
+        ],
+        "registration": reg.to_dict(),
+        "settings": {k: v for k, v in vars(cfg).items()},
+        "time_s": {"where": t_where, "fit": chosen["time_s"], "total": time.perf_counter() - t0},
+    }
+    return Diagnosis(
+        report=report,
+        simulated=simulated,
+        aligned=aligned,
+        fitted=fitted,
+        observed_small=small.numpy(),
+        gap=gap,
+        fits=chosen["rounds"],
+        effects=effects,
+    )
+
+
+def observed_ink(scan: Tensor | np.ndarray) -> np.ndarray:
+    """A uint8 gray scan (white paper, dark ink) as ink in [0, 1]."""
+    gray = scan.numpy() if isinstance(scan, Tensor) else np.asarray(scan)
+    return 1.0 - gray.astype(np.float64) / 255.0
+
+
+def stroke_references(ink: np.ndarray, character, canvas: Canvas, radius_mm: float = 4.0):
+    """Split a whole character's ink into its strokes, by the glyph's stroke outlines.
+
+    Args:
+        ink: (P, P) ink of the character (a simulation), registered to the glyph.
+        character: the :class:`~torchcalli.chars.Character`.
+        canvas: the raster of ``ink``.
+        radius_mm: ink farther than this from every stroke's outline is dropped.
+    Returns:
+        (S, P, P) float32: each ink pixel goes to the stroke whose outline is nearest.
+    """
+    masks = character.stroke_masks(canvas).numpy() > 0.5
+    dist = np.stack(
+        [cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 5) for m in masks]
+    )  # (S, P, P) px to each stroke's outline
+    nearest = dist.argmin(0)
+    near = dist.min(0) * canvas.mm_per_px <= radius_mm
+    out = np.stack([ink * ((nearest == s) & near) for s in range(len(masks))])
+    return torch.from_numpy(out.astype(np.float32))
+
+
+def recover_trajectory(character, simulated: np.ndarray, app, writer=None):
+    """A trajectory that paints ``simulated`` (another simulation of the character) under
+    this project's model: the optimiser aiming at its strokes.
+
+    Args:
+        character: the :class:`~torchcalli.chars.Character`.
+        simulated: (H, W) ink of the other simulation (the character box's framing).
+        app: the :class:`~torchcalli.config.AppConfig`.
+    Returns:
+        The :class:`~torchcalli.optimize.Result` and the registration of ``simulated``
+        onto the glyph.
+    """
+    from torchcalli.optimize import optimize_loaded, setup
+
+    su = setup(app)
+    glyph = composite(character.stroke_masks(su.canvas)).numpy()
+    small = _resize(np.asarray(simulated, dtype=np.float64), su.canvas.pixels)
+    reg = where.register(small, glyph, su.canvas.size_mm, character=character.char)
+    refs = stroke_references(reg.aligned, character, su.canvas)
+    return optimize_loaded([character], su, writer, references=[refs])[0], reg
