@@ -19,12 +19,11 @@ prints one line and exits 2, with nothing written.
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from torchcalli.cli import prepare_argv, user_errors
+from torchcalli.cli import prepare_argv, quiet_hydra, user_errors
 from torchcalli.sim2real.diagnose import DiagnoseConfig
 
 
@@ -44,10 +43,7 @@ class DiagnoseJobConfig:
 
 KEYS = ("char", "run_dir", "observed", "out_dir", "simulated")
 prepare_argv(KEYS, schema=DiagnoseJobConfig)  # char=思 and paths as typed
-_QUIET = ("hydra.run.dir=.", "hydra.output_subdir=null")
-_QUIET += ("hydra/job_logging=none", "hydra/hydra_logging=none")
-_given = {arg.split("=")[0] for arg in sys.argv[1:]}
-sys.argv[1:1] = [o for o in _QUIET if o.split("=")[0] not in _given]
+quiet_hydra()  # this job writes only its own outputs: no Hydra run folder, no log file
 
 import hydra
 from hydra.core.config_store import ConfigStore

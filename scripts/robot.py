@@ -12,23 +12,14 @@ or ``robot.urdf=/path/to/panda.urdf``. A user error prints one line and exits 2.
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from torchcalli.cli import prepare_argv, user_errors
+from torchcalli.cli import prepare_argv, quiet_hydra, user_errors
 
 prepare_argv(("run_dir",), conf_dir=Path(__file__).resolve().parents[1] / "conf")  # quote the path
-# this job writes only into DIR/robot: no Hydra output folder, no log file
-_QUIET = (
-    "hydra.run.dir=.",
-    "hydra.output_subdir=null",
-    "hydra/job_logging=none",
-    "hydra/hydra_logging=none",
-)
-_given = {arg.split("=")[0] for arg in sys.argv[1:]}
-sys.argv[1:1] = [o for o in _QUIET if o.split("=")[0] not in _given]
+quiet_hydra()  # this job writes only into DIR/robot: no Hydra run folder, no log file
 
 import hydra
 import torch

@@ -15,12 +15,11 @@ A user error prints one line and exits 2, with nothing written.
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from torchcalli.cli import prepare_argv, user_errors
+from torchcalli.cli import prepare_argv, quiet_hydra, user_errors
 from torchcalli.twin import TwinConfig
 
 
@@ -36,11 +35,7 @@ class TwinJobConfig:
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 prepare_argv(("run_dir",), conf_dir=CONF, schema=TwinJobConfig)
-# this job writes only into DIR/twin: no Hydra output folder, no log file
-_QUIET = ("hydra.run.dir=.", "hydra.output_subdir=null")
-_QUIET += ("hydra/job_logging=none", "hydra/hydra_logging=none")
-_given = {arg.split("=")[0] for arg in sys.argv[1:]}
-sys.argv[1:1] = [o for o in _QUIET if o.split("=")[0] not in _given]
+quiet_hydra()  # this job writes only its own outputs: no Hydra run folder, no log file
 
 import hydra
 from hydra.core.config_store import ConfigStore

@@ -45,3 +45,16 @@ def synthetic_strokes(samples: int = 40) -> list[torch.Tensor]:
     down = torch.stack((95 + 0 * t, 20 + 80 * t, 2 + 2 * t), dim=1)
     flick = torch.stack((95 - 15 * t, 100 - 8 * t, 4 - 3 * t), dim=1)
     return [line, arc, torch.cat((down, flick[1:]))]
+
+
+def twin(**effects):
+    """A twin world with the named effects on: ``twin(ink={"capacity_mm2": 250.0})``."""
+    from torchcalli.twin import TwinConfig
+
+    world = TwinConfig(name="test")
+    for name, settings in effects.items():
+        effect = getattr(world, name)
+        effect.enabled = True
+        for key, value in settings.items():
+            setattr(effect, key, value)
+    return world

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.conftest import REPO
+from tests.conftest import REPO, twin
 from torchcalli.canvas import Canvas
 from torchcalli.chars import load_character
 from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
@@ -49,16 +49,6 @@ def simulated(result, cfg: AppConfig) -> torch.Tensor:
 def ink(scan) -> torch.Tensor:
     """Ink of a twin scan: 1 - gray / 255."""
     return 1.0 - scan.observed.double() / 255.0
-
-
-def twin(**effects) -> TwinConfig:
-    cfg = TwinConfig(name="test")
-    for name, settings in effects.items():
-        effect = getattr(cfg, name)
-        effect.enabled = True
-        for key, value in settings.items():
-            setattr(effect, key, value)
-    return cfg
 
 
 @pytest.fixture(scope="module")

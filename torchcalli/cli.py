@@ -119,6 +119,21 @@ def prepare_argv(
         sys.exit(2)
 
 
+#: Hydra settings of a job that writes only its own outputs: no run folder, no log file.
+QUIET = (
+    "hydra.run.dir=.",
+    "hydra.output_subdir=null",
+    "hydra/job_logging=none",
+    "hydra/hydra_logging=none",
+)
+
+
+def quiet_hydra() -> None:
+    """Put :data:`QUIET` in front of ``sys.argv``'s overrides, unless the user set them."""
+    given = {arg.split("=")[0] for arg in sys.argv[1:]}
+    sys.argv[1:1] = [o for o in QUIET if o.split("=")[0] not in given]
+
+
 def user_errors(fn: Callable[..., T]) -> Callable[..., T]:
     """Turn a :class:`TorchcalliError` into one line on stderr and exit code 2."""
 

@@ -266,8 +266,10 @@ def load_joint_trajectory(path: str | Path, joint_names: tuple[str, ...]) -> Joi
     """
     try:
         with np.load(path, allow_pickle=False) as data:
-            arrays = {
-                k: torch.from_numpy(data[k].copy()) for k in data.files if k != "segment_names"
+            arrays = {  # the numbers; the names are text
+                k: torch.from_numpy(data[k].copy())
+                for k in data.files
+                if data[k].dtype.kind in "fiub"
             }
     except FileNotFoundError:
         raise TorchcalliError(f"robot program {path} does not exist") from None

@@ -116,9 +116,16 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
             effects.append((CATALOG[name], values))
     with torch.no_grad():
         fitted = render(scene, layout, theta[None])[0].numpy()
+    verdict = dict(chosen["verdict"])
+    moved = _registration_entry(observed, aligned, simulated, reg)
+    if moved["significant"]:  # the page itself was off: registering it removed a gap
+        if chosen["chosen"] is None:
+            verdict = {"primary": "registration", "effects": ["registration"]}
+        elif "registration" not in verdict["effects"]:
+            verdict["effects"] = [*verdict["effects"], "registration"]
     report = {
         "char": result.char,
-        "verdict": chosen["verdict"],
+        "verdict": verdict,
         "gap": {
             "iou": gap["character"]["iou"],
             "pixel_error": gap["character"]["pixel_error"],
@@ -153,7 +160,7 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
             | {"contour_mm": st["contour_mm"], "width_ratio": st["width"]["ratio_mean"]}
             for st in gap["strokes"]
         ],
-        "registration": reg.to_dict(),
+        "registration": reg.to_dict() | {k: moved[k] for k in ("significant", "shrink")},
         "settings": {k: v for k, v in vars(cfg).items()},
         "time_s": {"where": t_where, "fit": chosen["time_s"], "total": time.perf_counter() - t0},
     }
@@ -167,6 +174,24 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
         fits=chosen["rounds"],
         effects=effects,
     )
+
+
+#: A registration transform this large is an effect of its own: the page was off.
+#: Smaller ones are within what the alignment of a differently shaped character gives.
+SIGNIFICANT = {"shift_mm": 0.5, "rotation_deg": 0.5, "scale": 0.008}
+
+
+def _registration_entry(observed, aligned, simulated, reg) -> dict:
+    """Whether the scan was significantly off the canvas, and the gap registering removed."""
+    raw = contrast(_resize(np.asarray(observed, dtype=np.float64), simulated.shape[0]), simulated)
+    before = float(((raw - simulated) ** 2).sum())
+    after = float(((aligned - simulated) ** 2).sum())
+    significant = (
+        float(np.hypot(*reg.shift_mm)) >= SIGNIFICANT["shift_mm"]
+        or abs(reg.rotation_deg) >= SIGNIFICANT["rotation_deg"]
+        or abs(reg.scale - 1.0) >= SIGNIFICANT["scale"]
+    )
+    return {"significant": bool(significant), "shrink": 1.0 - after / before if before else 0.0}
 
 
 def observed_ink(scan: Tensor | np.ndarray) -> np.ndarray:

@@ -167,9 +167,13 @@ def fitted_effects(spec) -> list[tuple[Effect, Tensor]]:
         if not isinstance(item, dict) or "name" not in item:
             raise TorchcalliError(f"an effect needs a name and its params, got {item!r}")
         effect = get(str(item["name"]))
-        params = dict(item.get("params") or {})
-        known = {p.name for p in effect.params}
-        unknown = sorted(set(params) - known)
+        params = item.get("params") or {}
+        if not isinstance(params, dict):
+            raise TorchcalliError(
+                f"effect {effect.name}: params must be a mapping of name: value, got {params!r}"
+            )
+        known = [p.name for p in effect.params]
+        unknown = sorted(set(params) - set(known))
         if unknown:
             raise TorchcalliError(
                 f"effect {effect.name} has no parameter {unknown[0]!r}: it has {', '.join(known)}"
@@ -177,7 +181,11 @@ def fitted_effects(spec) -> list[tuple[Effect, Tensor]]:
         values = []
         for p in effect.params:
             v = params.get(p.name, p.identity)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            try:
+                ok = not isinstance(v, bool) and math.isfinite(float(v))
+            except (TypeError, ValueError, OverflowError):
+                ok = False
+            if not ok:
                 raise TorchcalliError(f"effect {effect.name}.{p.name} must be a number, got {v!r}")
             if not p.lower <= v <= p.upper:
                 raise TorchcalliError(

@@ -1,0 +1,756 @@
+"""torchcalli.sim2real.catalog: the candidate effects, the batched model and effects.yaml."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from torch.autograd import gradcheck
+
+from tests.conftest import synthetic_strokes
+from torchcalli.brush import DynamicBrushConfig, build_brush
+from torchcalli.canvas import Canvas
+from torchcalli.errors import TorchcalliError
+from torchcalli.footprint import Footprint
+from torchcalli.render import render_footprint
+from torchcalli.schedule import Schedule, sample_times
+from torchcalli.sim2real import where
+from torchcalli.sim2real.catalog import (
+    CATALOG,
+    EffectBrush,
+    Written,
+    fitted_effects,
+    get,
+    load_effects,
+    save_effects,
+)
+from torchcalli.sim2real.catalog import tracking_lag as tracking_lag_module
+from torchcalli.sim2real.model import Layout, Scene, render
+from torchcalli.simulate import render_jacobian, render_points, simulate
+from torchcalli.traj import OrderBatch
+from torchcalli.twin.scan import warp_page
+
+F64 = torch.float64
+SPEED = 20.0  # mm/s, the schedule's default writing speed
+BOX = 120.0  # mm
+FIELDS = ("root", "direction", "width", "length")
+
+#: A test point of every effect, away from kinks (tau > 0, sigma > 0, no clamp active).
+TEST_POINT = {
+    "tracking_lag": {"tau_s": 0.05},
+    "height_offset": {"height_mm": 0.4, "tilt_x": 1.0, "tilt_y": -0.5},
+    "ink_depletion": {"rate_per_100mm": 1.0},
+    "paper_bleed": {"sigma_mm": 0.6, "gain": 0.2},
+    "width_scale": {"scale": 1.15},
+    "registration": {"shift_x_mm": 1.5, "shift_y_mm": -1.0, "rotation_deg": 2.0, "scale": 1.03},
+    "brush_response": {"length_mm": 3.0},
+}
+
+TRACKING_LAG_IDENTITY = (
+    "tracking_lag at tau_s = 0 is not the identity: points() appends the lift to the command "
+    "and _resample (tracking_lag.py, grid = ...) spreads the M output samples evenly over "
+    "the stroke plus the lift, so the last sample is lifted to z = -0.5 mm and samples "
+    "move by up to 29 mm; model._strokes applies it to every refitted row"
+)
+TRACKING_LAG_SAMPLING = (
+    "tracking_lag's 'exact discretisation' holds the command at its next sample over each "
+    "step (zero-order hold, leading by dt/2), so the lag on a ramp is v dt / (exp(dt/tau) - 1) "
+    "instead of v tau: 0.31 mm instead of 1 mm at 2 mm a sample (the diagnosis's spacing)"
+)
+BRUSH_RESPONSE_LIFTED = (
+    "brush_response._lag runs through samples where the brush is lifted (z <= 0): marks the "
+    "brush model zeroed get width k w_prev > 0 and paint off the paper"
+)
+PARAMS_NOT_A_MAPPING = (
+    "fitted_effects does dict(item['params']) unchecked (catalog/__init__.py): params that "
+    "are a number, a string or a list raise TypeError / ValueError, and a huge integer "
+    "raises OverflowError in math.isfinite, not TorchcalliError"
+)
+
+
+def values(name: str, **named: float) -> torch.Tensor:
+    """(k,) float64: the effect's identity with the named parameters set."""
+    effect = get(name)
+    out = effect.identity.clone()
+    names = [p.name for p in effect.params]
+    for key, v in named.items():
+        out[names.index(key)] = v
+    return out
+
+
+def rows(name: str, *per_row: dict) -> torch.Tensor:
+    """(N, k) float64: one row of parameter values per dict."""
+    return torch.stack([values(name, **r) for r in per_row])
+
+
+def written(n: int, carried=None, lift: float = 10.0) -> Written:
+    carried = torch.zeros(n, dtype=F64) if carried is None else torch.as_tensor(carried, dtype=F64)
+    return Written(SPEED, carried, BOX, lift)
+
+
+def straight(m: int, *, x0: float = 20.0, length: float = 80.0, z: float = 2.0) -> torch.Tensor:
+    """(1, M, 3) mm: a straight stroke along +x at y = 25, pressed to depth z."""
+    t = torch.linspace(0, 1, m, dtype=F64)
+    return torch.stack((x0 + length * t, 25 + 0 * t, z + 0 * t), dim=1)[None]
+
+
+def three_strokes(m: int = 40) -> torch.Tensor:
+    """(3, M, 3) mm: the synthetic line, arc and hook (resampled to M samples)."""
+    line, arc, hook = synthetic_strokes(m)
+    pick = torch.linspace(0, hook.shape[0] - 1, m, dtype=F64).round().long()
+    return torch.stack((line, arc, hook[pick]))
+
+
+@pytest.fixture(scope="module")
+def brush():
+    return build_brush(DynamicBrushConfig())
+
+
+@pytest.fixture(scope="module")
+def scene(brush):
+    return Scene(three_strokes(20), Schedule.build(3), brush, Canvas(size_mm=BOX, pixels=64))
+
+
+def composite(images: torch.Tensor) -> torch.Tensor:
+    return 1.0 - torch.prod(1.0 - images, dim=0)
+
+
+# --------------------------------------------------------------------------- the catalog
+
+
+def test_catalog_parameters_are_consistent():
+    assert set(CATALOG) == set(TEST_POINT), "a new effect needs a test point here"
+    for effect in CATALOG.values():
+        assert effect.stage in ("points", "footprint", "image")
+        assert effect.params, effect.name
+        for p in effect.params:
+            assert p.lower <= p.identity <= p.upper, (effect.name, p.name)
+            assert p.lower <= p.start <= p.upper, (effect.name, p.name)
+            assert p.scale > 0, (effect.name, p.name)
+        for key, v in TEST_POINT[effect.name].items():
+            p = next(p for p in effect.params if p.name == key)
+            assert p.lower < v < p.upper and v != p.identity, (effect.name, key)
+
+
+# --------------------------------------------------------------------------- identity
+
+
+def _identity_cases(stage: str):
+    names = [n for n, e in CATALOG.items() if e.stage == stage]
+    xfail: dict[str, str] = {}
+    return [
+        pytest.param(
+            n, marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=xfail[n])
+        )
+        if n in xfail
+        else n
+        for n in names
+    ]
+
+
+@pytest.mark.parametrize("name", _identity_cases("points"))
+def test_points_effect_identity(name):
+    pts = three_strokes(40)
+    effect = get(name)
+    out = effect.points(pts, effect.identity[None].expand(3, -1), written(3, [0.0, 15.0, 40.0]))
+    assert out.shape == pts.shape
+    torch.testing.assert_close(out, pts, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("name", _identity_cases("footprint"))
+def test_footprint_effect_identity(name, brush):
+    pts = three_strokes(40)
+    fp, _ = brush.footprints(pts)
+    effect = get(name)
+    out = effect.footprint(fp, pts, effect.identity[None].expand(3, -1), written(3, [0, 15, 40]))
+    assert out.shape == fp.shape
+    assert fp.width.abs().max() > 1.0  # the marks are real
+    for key in FIELDS:
+        torch.testing.assert_close(getattr(out, key), getattr(fp, key), atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("name", _identity_cases("image"))
+def test_image_effect_identity(name, brush):
+    canvas = Canvas(size_mm=BOX, pixels=64)
+    ink = composite(simulate(three_strokes(40), brush, canvas))[None]
+    g = torch.Generator().manual_seed(1)
+    soft = 0.95 * torch.rand(1, 64, 64, generator=g, dtype=F64)  # unsaturated, rough
+    effect = get(name)
+    for image in (soft, ink):
+        out = effect.image(image, effect.identity[None], canvas.mm_per_px)
+        assert out.shape == image.shape
+        unsaturated = image <= 1.0 - 1e-6
+        torch.testing.assert_close(out[unsaturated], image[unsaturated], atol=1e-12, rtol=0)
+        # paper_bleed takes the density -log(1 - ink) with ink clamped at 1 - 1e-6
+        # (ink = 1 has infinite density): saturated pixels come back 1e-6 lighter
+        assert (out - image).abs().max() <= 1e-6 + 1e-12
+    assert not bool((ink <= 1.0 - 1e-6).all())  # the rendered character has saturated pixels
+
+
+@pytest.mark.parametrize("name", list(CATALOG))
+def test_compensate_reference_identity(name):
+    effect = get(name)
+    g = torch.Generator().manual_seed(2)
+    reference = (torch.rand(2, 32, 32, generator=g, dtype=F64) > 0.6).to(F64)
+    out = effect.compensate_reference(reference, effect.identity, BOX / 64)
+    torch.testing.assert_close(out, reference, atol=0, rtol=0)
+
+
+# --------------------------------------------------------------------------- tracking_lag
+
+
+def _executed_at(executed: torch.Tensor, commanded: torch.Tensor, tau: float, query: float):
+    """The executed (M, 3) path at time ``query`` s: sample i lies at the command's sample
+    time stretched by the catch-up time LIFT_TAUS tau (tracking_lag module docstring)."""
+    t = sample_times(commanded, SPEED)[0].numpy()
+    grid = t * (1.0 + tracking_lag_module.LIFT_TAUS * tau / t[-1])
+    return np.array([np.interp(query, grid, executed[:, c].numpy()) for c in range(3)])
+
+
+def test_tracking_lag_straight_stroke_ends_short_by_v_tau():
+    tau = 0.05
+    # dense: 0.1 mm (5 ms) a sample, so dt / tau = 0.1 and the discrete lag is within
+    # 5 % of the continuous servo's v tau (see the coarse test below)
+    cmd = straight(801)
+    out = get("tracking_lag").points(cmd, rows("tracking_lag", {"tau_s": tau}), written(1))[0]
+    t_end = 80.0 / SPEED
+    lag = SPEED * tau  # 1 mm: the steady-state lag of a first-order servo on a ramp
+    at_end = _executed_at(out, cmd, tau, t_end)
+    assert 100.0 - at_end[0] == pytest.approx(lag, rel=0.1)  # short of the end along x
+    assert at_end[1] == pytest.approx(25.0, abs=1e-9)  # not off the line
+    # still pressed: the lift starts now (the output samples are 5.6 ms apart, the first
+    # lift step drops z by ~0.2 mm, so interpolating at t_end is off by a few um)
+    assert at_end[2] == pytest.approx(2.0, abs=0.01)
+    mid = _executed_at(out, cmd, tau, t_end / 2)
+    assert 60.0 - mid[0] == pytest.approx(lag, rel=0.1)  # the same lag all along
+    # it lifts late: when the command leaves the paper (2 mm at 10 mm/s), the brush
+    # still presses (the continuous servo: 0.49 mm)
+    late = _executed_at(out, cmd, tau, t_end + 2.0 / 10.0)
+    assert 0.1 < late[2] < 10.0 * tau
+    # it never overshoots the commanded end, and the stroke is shorter on the paper
+    assert float(out[:, 0].max()) <= 100.0 + 1e-9
+    assert float(out[out[:, 2] > 0, 0].max()) < 100.0
+
+
+def test_tracking_lag_does_not_depend_on_the_sampling():
+    tau = 0.05
+    for m in (801, 41):  # 0.1 mm and 2 mm a sample (the diagnosis: about 2 mm)
+        cmd = straight(m)
+        out = get("tracking_lag").points(cmd, rows("tracking_lag", {"tau_s": tau}), written(1))[0]
+        mid = _executed_at(out, cmd, tau, 80.0 / SPEED / 2)
+        assert 60.0 - mid[0] == pytest.approx(SPEED * tau, rel=0.1), m
+
+
+def test_tracking_lag_rounds_a_right_angle():
+    tau = 0.05
+    a = torch.linspace(0, 1, 401, dtype=F64)
+    leg1 = torch.stack((20 + 40 * a, 20 + 0 * a, 2 + 0 * a), dim=1)
+    leg2 = torch.stack((60 + 0 * a, 20 + 40 * a, 2 + 0 * a), dim=1)[1:]
+    cmd = torch.cat((leg1, leg2))[None]  # right along y = 20, then down x = 60
+    out = get("tracking_lag").points(cmd, rows("tracking_lag", {"tau_s": tau}), written(1))[0]
+    corner = torch.tensor([60.0, 20.0], dtype=F64)
+    dist = (out[:, :2] - corner).norm(dim=1)
+    nearest = out[dist.argmin(), :2]
+    # the executed corner cuts inside (x < 60, y > 20), about v tau / 2 from the corner
+    assert nearest[0] < 60.0 and nearest[1] > 20.0
+    assert 0.2 * SPEED * tau < float(dist.min()) < SPEED * tau
+    # and the whole path stays on the inner side of both legs (an isotropic lag never
+    # overshoots)
+    assert float(out[:, 0].max()) <= 60.0 + 1e-9
+    assert float(out[:, 1].min()) >= 20.0 - 1e-9
+    # the commanded path passes through the corner exactly
+    assert float((cmd[0, :, :2] - corner).norm(dim=1).min()) == 0.0
+
+
+# --------------------------------------------------------------------------- height_offset
+
+
+def test_height_offset_raises_and_tilts():
+    pts = three_strokes(40)
+    effect = get("height_offset")
+    theta = rows(
+        "height_offset", {"height_mm": 1.0}, {"tilt_x": 2.0}, {"tilt_y": -3.0, "height_mm": 0.5}
+    )
+    out = effect.points(pts, theta, written(3))
+    torch.testing.assert_close(out[..., :2], pts[..., :2], atol=0, rtol=0)
+    dz = out[..., 2] - pts[..., 2]
+    centre = BOX / 2
+    torch.testing.assert_close(dz[0], torch.ones(40, dtype=F64), atol=1e-12, rtol=0)
+    # 2 mm per 100 mm along x from the box centre: -0.8 mm at x = 20, +0.8 at x = 100
+    torch.testing.assert_close(dz[1], 2.0 * (pts[1, :, 0] - centre) / 100, atol=1e-12, rtol=0)
+    torch.testing.assert_close(dz[2], 0.5 - 3.0 * (pts[2, :, 1] - centre) / 100, atol=1e-12, rtol=0)
+    line = effect.points(straight(5), rows("height_offset", {"tilt_x": 2.0}), written(1))
+    assert line[0, :, 2].tolist() == pytest.approx([1.2, 1.6, 2.0, 2.4, 2.8], abs=1e-12)
+
+
+# --------------------------------------------------------------------------- footprint effects
+
+
+def test_ink_depletion_narrows_later_marks(brush):
+    pts = straight(41)  # 80 mm at 2 mm a sample, pressed throughout
+    fp, _ = brush.footprints(pts)
+    effect = get("ink_depletion")
+    rate = 1.5
+    out = effect.footprint(fp, pts, rows("ink_depletion", {"rate_per_100mm": rate}), written(1))
+    factor = out.width[0, 1:] / fp.width[0, 1:]  # mark 0 has width 0 (freshly dipped)
+    # golden: exp(-r L / 100 mm), L the length written so far
+    written_mm = 2.0 * torch.arange(1, 41, dtype=F64)
+    torch.testing.assert_close(factor, torch.exp(-rate * written_mm / 100), atol=1e-12, rtol=0)
+    assert bool((factor.diff() < 0).all())  # later marks narrower
+    assert float(factor[-1]) == pytest.approx(math.exp(-1.2), rel=1e-12)
+    for key in ("root", "direction", "length"):
+        torch.testing.assert_close(getattr(out, key), getattr(fp, key), atol=0, rtol=0)
+    # a brush that already wrote 50 mm starts narrower
+    carried = effect.footprint(
+        fp, pts, rows("ink_depletion", {"rate_per_100mm": rate}), written(1, [50.0])
+    )
+    torch.testing.assert_close(carried.width, out.width * math.exp(-rate * 0.5), atol=1e-12, rtol=0)
+    # samples off the paper write no length
+    lifted = pts.clone()
+    lifted[0, 10:20, 2] = -1.0
+    fp_l, _ = brush.footprints(lifted)
+    out_l = effect.footprint(
+        fp_l, lifted, rows("ink_depletion", {"rate_per_100mm": rate}), written(1)
+    )
+    assert float(out_l.width[0, -1] / fp_l.width[0, -1]) == pytest.approx(
+        math.exp(-rate * (80.0 - 20.0) / 100), rel=1e-12
+    )
+
+
+def test_width_scale_multiplies_widths(brush):
+    pts = three_strokes(30)
+    fp, _ = brush.footprints(pts)
+    out = get("width_scale").footprint(
+        fp, pts, rows("width_scale", {"scale": 1.2}, {"scale": 0.5}, {"scale": 2.0}), written(3)
+    )
+    torch.testing.assert_close(
+        out.width, fp.width * torch.tensor([[1.2], [0.5], [2.0]], dtype=F64), atol=1e-12, rtol=0
+    )
+    for key in ("root", "direction", "length"):
+        torch.testing.assert_close(getattr(out, key), getattr(fp, key), atol=0, rtol=0)
+
+
+def _step_in_press(m: int = 30, split: float = 0.5, before: float = 1.0, after: float = 3.0):
+    t = torch.linspace(0, 1, m, dtype=F64)
+    z = torch.where(t < split, before + 0 * t, after + 0 * t)
+    return torch.stack((20 + 60 * t, 30 + 0 * t, z), dim=1)[None]
+
+
+def test_brush_response_follows_a_step_more_slowly(brush):
+    pts = _step_in_press()
+    fp, _ = brush.footprints(pts)
+    k = 0.6  # per sample: samples 60 / 29 mm apart, L = ds / -ln(k)
+    length = (60.0 / 29.0) / -math.log(k)
+    out = get("brush_response").footprint(
+        fp, pts, rows("brush_response", {"length_mm": length}), written(1)
+    )
+    w, lagged = fp.width[0], out.width[0]
+    step = int((pts[0, :, 2] > 2.0).nonzero()[0])
+    assert float(w[step - 1]) < 1.0 < 3.0 < float(w[step])  # the model's step, ~0.9 -> 3.2 mm
+    # golden: w'_i = k w'_{i-1} + (1 - k) w_i
+    expect = [float(w[0])]
+    for i in range(1, len(w)):
+        expect.append(k * expect[-1] + (1 - k) * float(w[i]))
+    torch.testing.assert_close(lagged, torch.tensor(expect, dtype=F64), atol=1e-12, rtol=0)
+    # after the step the lagged width is below the model's and takes longer to get near it
+    assert bool((lagged[step:] < w[step:]).all())
+    target = float(w[-1])
+
+    def first_near(x):
+        return int((x[step:] > 0.9 * target).nonzero()[0])
+
+    assert first_near(w) == 0
+    assert first_near(lagged) >= 3
+    assert float(lagged[-1]) == pytest.approx(target, rel=1e-3)  # it gets there
+    # drag follows the same lag
+    assert bool((out.length[0, step:] < fp.length[0, step:]).all())
+
+
+def test_brush_response_paints_nothing_where_lifted(brush):
+    pts = _step_in_press(split=0.7, before=3.0, after=-1.0)  # pressed, then lifted
+    fp, _ = brush.footprints(pts)
+    lifted = pts[0, :, 2] <= 0
+    assert bool((fp.width[0, lifted] == 0).all())  # the brush model: lifted marks paint nothing
+    out = get("brush_response").footprint(
+        fp, pts, rows("brush_response", {"length_mm": 4.0}), written(1)
+    )
+    assert float(out.width[0, lifted].abs().max()) == 0.0
+
+
+# --------------------------------------------------------------------------- image effects
+
+
+def test_paper_bleed_widens_a_band(brush):
+    canvas = Canvas(size_mm=60.0, pixels=96)
+    t = torch.linspace(0, 1, 40, dtype=F64)
+    line = torch.stack((10 + 40 * t, 30 + 0 * t, 2 + 0 * t), dim=1)
+    band = simulate([line], brush, canvas)  # (1, H, W) a horizontal band ~2.5 mm wide
+    effect = get("paper_bleed")
+
+    def across(image):  # ink > 0.5 pixels across the band at its middle
+        return int((image[0, :, 48] > 0.5).sum())
+
+    width = across(band)
+    assert width >= 3
+    blurred = effect.image(band, rows("paper_bleed", {"sigma_mm": 1.0}), canvas.mm_per_px)
+    stronger = effect.image(band, rows("paper_bleed", {"gain": 1.0}), canvas.mm_per_px)
+    thinner = effect.image(band, rows("paper_bleed", {"gain": -0.4}), canvas.mm_per_px)
+    assert across(blurred) >= width + 2  # the 0.5 contour moves out on both sides
+    assert int((blurred > 0.5).sum()) > int((band > 0.5).sum())
+    assert int((stronger > 0.5).sum()) > int((band > 0.5).sum())
+    assert int((thinner > 0.5).sum()) < int((band > 0.5).sum())
+    # the blur spreads density and conserves it (away from the border, unsaturated)
+    density = -torch.log1p(-band.clamp(0, 1 - 1e-6))
+    spread = -torch.log1p(-blurred)
+    assert float(spread.sum()) == pytest.approx(float(density.sum()), rel=1e-9)
+    # gain alone scales the density (where 1 - ink is resolved: density up to ~14)
+    fine = stronger < 1 - 1e-6
+    assert int(fine.sum()) > int((band > 0.01).sum()) // 2
+    torch.testing.assert_close(
+        -torch.log1p(-stronger[fine]), 2.0 * density[fine], atol=1e-9, rtol=1e-9
+    )
+
+
+@pytest.mark.parametrize(
+    "shift, rotation, scale",
+    [
+        ((3.0, -2.0), 0.0, 1.0),
+        ((0.0, 0.0), 7.0, 1.0),
+        ((0.0, 0.0), 0.0, 1.1),
+        ((-4.5, 2.5), -5.0, 0.9),
+    ],
+)
+def test_registration_matches_the_scanner(shift, rotation, scale):
+    pixels, size = 64, BOX
+    c = (torch.arange(pixels, dtype=F64) + 0.5) * size / pixels
+    yy, xx = torch.meshgrid(c, c, indexing="ij")
+    blob = torch.exp(-((xx - 45) ** 2 + (yy - 70) ** 2) / (2 * 8.0**2)) + 0.7 * torch.exp(
+        -((xx - 75) ** 2 + (yy - 40) ** 2) / (2 * 5.0**2)
+    )
+    theta = rows(
+        "registration",
+        {"shift_x_mm": shift[0], "shift_y_mm": shift[1], "rotation_deg": rotation, "scale": scale},
+    )
+    out = get("registration").image(blob[None], theta, size / pixels)[0].numpy()
+    matrix = where.similarity_matrix(shift, rotation, scale, size, pixels)
+    ref = cv2.warpAffine(blob.numpy(), matrix, (pixels, pixels), flags=cv2.INTER_LINEAR)
+    scanner = warp_page(blob.numpy(), size, shift, rotation, scale, fill=0.0)
+    np.testing.assert_allclose(scanner, ref, atol=1e-12)  # the twin's scanner: same convention
+    # cv2 interpolates bilinearly with weights quantised to 1/32 pixel: an error up to
+    # |grad| / 64 ~ 0.004 on these blobs (|grad| <= 0.23 a pixel); a sign or centre
+    # error would be ~0.2 (the warp moves the blobs by that much, checked below)
+    assert np.abs(out - ref).max() < 0.01
+    assert np.abs(out - blob.numpy()).max() > 0.2
+
+
+# --------------------------------------------------------------------------- gradients
+
+
+def _stage_function(name: str):
+    """A float64 function theta (2, k) -> the effect's output on tiny inputs."""
+    effect = get(name)
+    g = torch.Generator().manual_seed(0)
+    t = torch.linspace(0, 1, 8, dtype=F64)
+    pts = torch.stack((20 + 10 * t, 25 + 5 * t**2, 2 + 0.5 * t), dim=1)[None].repeat(2, 1, 1)
+    pts[1, :, 0] += 3.0
+    info = written(2, [0.0, 12.0])
+    if effect.stage == "points":
+        return lambda th: effect.points(pts, th, info)
+    if effect.stage == "footprint":
+        direction = torch.nn.functional.normalize(
+            torch.rand(2, 8, 2, generator=g, dtype=F64), dim=-1
+        )
+        fp = Footprint(
+            "teardrop",
+            torch.rand(2, 8, 2, generator=g, dtype=F64),
+            direction,
+            1 + torch.rand(2, 8, generator=g, dtype=F64),
+            2 + torch.rand(2, 8, generator=g, dtype=F64),
+        )
+        return lambda th: tuple(getattr(effect.footprint(fp, pts, th, info), k) for k in FIELDS)
+    image = 0.9 * torch.rand(2, 10, 10, generator=g, dtype=F64)
+    return lambda th: effect.image(image, th, 1.2)
+
+
+@pytest.mark.parametrize("name", list(CATALOG))
+def test_effect_gradcheck(name):
+    point = TEST_POINT[name]
+    # two rows, the second a little off the first, so rows do not share values
+    second = {k: v * 0.8 if v != 0 else 0.1 for k, v in point.items()}
+    theta = rows(name, point, second).requires_grad_()
+    assert gradcheck(_stage_function(name), (theta,), eps=1e-6, atol=1e-6, rtol=1e-5)
+
+
+def test_render_gradcheck_through_every_effect(brush):
+    s = synthetic_strokes(12)
+    traj = torch.stack((s[0], s[1])) * 0.25
+    traj[..., 2] = 2.0 + 0.3 * torch.rand(2, 12, generator=torch.Generator().manual_seed(3))
+    tiny = Scene(traj, Schedule.build(2), brush, Canvas(size_mm=30.0, pixels=16))
+    layout = Layout.of()
+    theta = layout.column("identity").clone()
+    for name, point in TEST_POINT.items():
+        theta[layout.slices[layout.index(name)]] = values(name, **point)
+    x = theta[None].clone().requires_grad_()
+    assert gradcheck(
+        lambda x: render(tiny, layout, x), (x,), eps=1e-6, atol=1e-6, rtol=1e-4, fast_mode=True
+    )
+    # every parameter moves the image
+    with torch.no_grad():
+        base = render(tiny, layout, x)
+        for j in range(layout.size):
+            moved = x.clone()
+            moved[0, j] += 1e-3 * float(layout.column("scale")[j])
+            assert float((render(tiny, layout, moved) - base).abs().max()) > 1e-9, j
+
+
+# --------------------------------------------------------------------------- the batched model
+
+
+def _theta_row(layout: Layout, names) -> tuple[torch.Tensor, torch.Tensor]:
+    theta = layout.column("identity").clone()
+    for name in names:
+        theta[layout.slices[layout.index(name)]] = values(name, **TEST_POINT[name])
+    return theta, layout.mask(names)
+
+
+def test_render_batch_equals_loop(scene):
+    layout = Layout.of()
+    hypotheses = [
+        ("tracking_lag",),
+        ("height_offset", "width_scale"),
+        ("ink_depletion", "brush_response"),
+        ("paper_bleed", "registration"),
+        (),
+        tuple(TEST_POINT),
+    ]
+    strokes = torch.tensor(
+        [[1, 1, 1], [1, 0, 1], [0, 1, 0], [1, 1, 0], [1, 1, 1], [0, 1, 1]], dtype=torch.bool
+    )
+    made = [_theta_row(layout, h) for h in hypotheses]
+    theta = torch.stack([t for t, _ in made])
+    active = torch.stack([a for _, a in made])
+    batch = render(scene, layout, theta, active, strokes)
+    assert batch.shape == (6, 64, 64)
+    loop = torch.cat(
+        [
+            render(scene, layout, theta[i : i + 1], active[i : i + 1], strokes[i : i + 1])
+            for i in range(6)
+        ]
+    )
+    torch.testing.assert_close(batch, loop, atol=1e-12, rtol=0)
+    # the rows differ from the model's image: each hypothesis does something
+    none = torch.zeros(1, layout.size, dtype=torch.bool)
+    plain = render(scene, layout, layout.column("identity")[None], none)[0]
+    for i in (0, 1, 2, 3, 5):
+        assert float((batch[i] - plain).abs().max()) > 0.05, i
+
+
+def test_render_image_only_rows_reuse_the_model_strokes(scene, brush):
+    layout = Layout.of()
+    theta, active = _theta_row(layout, ("paper_bleed", "registration"))
+    strokes = torch.tensor([[1, 0, 1], [0, 1, 1]], dtype=torch.bool)
+    out = render(scene, layout, theta[None].expand(2, -1), active[None].expand(2, -1), strokes)
+    mpp = scene.canvas.mm_per_px
+    for i in range(2):
+        # full recomputation: simulate the strokes afresh, composite, bleed, then the scan
+        ink = composite(simulate(scene.trajectory[strokes[i]], brush, scene.canvas))[None]
+        ink = get("paper_bleed").image(ink, layout.values(theta, "paper_bleed")[None], mpp)
+        ink = get("registration").image(ink, layout.values(theta, "registration")[None], mpp)
+        torch.testing.assert_close(out[i], ink[0], atol=1e-12, rtol=0)
+    # no effect at all: the model's own character (saturated pixels 1e-6 lighter, see
+    # test_image_effect_identity)
+    none = torch.zeros(1, layout.size, dtype=torch.bool)
+    plain = render(scene, layout, layout.column("identity")[None], none)[0]
+    model = composite(simulate(scene.trajectory, brush, scene.canvas))
+    assert float((plain - model).abs().max()) <= 1e-6 + 1e-12
+
+
+@pytest.mark.parametrize("active", ["height_offset", "all"])
+def test_render_refit_at_identity_equals_the_cached_model(scene, active):
+    # a row whose points effect is active but still at its identity recomputes the
+    # marks; every other effect sits at its identity too, so it must equal the cached
+    # model. It does not: the identity tracking_lag is applied to every refitted row.
+    # "all" is active=None, as fit_hypotheses renders its baseline ``before``.
+    layout = Layout.of()
+    identity = layout.column("identity")[None]
+    mask = None if active == "all" else layout.mask([active])[None]
+    refit = render(scene, layout, identity, mask)
+    cached = render(scene, layout, identity, torch.zeros(1, layout.size, dtype=torch.bool))
+    torch.testing.assert_close(refit, cached, atol=1e-12, rtol=0)
+
+
+def test_render_refit_without_tracking_lag_equals_the_cached_model(scene):
+    # the same check with a layout that leaves tracking_lag out: every other points and
+    # footprint effect is the identity at its identity
+    layout = Layout.of([n for n in CATALOG if n != "tracking_lag"])
+    identity = layout.column("identity")[None]
+    cached = render(scene, layout, identity, torch.zeros(1, layout.size, dtype=torch.bool))
+    for name in ("height_offset", "width_scale", "ink_depletion", "brush_response"):
+        refit = render(scene, layout, identity, layout.mask([name])[None])
+        torch.testing.assert_close(refit, cached, atol=1e-12, rtol=0)
+
+
+# --------------------------------------------------------------------------- EffectBrush
+
+
+def test_effect_brush_in_simulate(brush):
+    canvas = Canvas(size_mm=BOX, pixels=64)
+    strokes = synthetic_strokes(30)
+    widened = EffectBrush(
+        brush, [(get("width_scale"), values("width_scale", scale=1.2))], SPEED, BOX
+    )
+    assert widened.kind == brush.kind
+    plain = simulate(strokes, brush, canvas)
+    wide = simulate(strokes, widened, canvas)
+    assert bool((wide.sum((1, 2)) > 1.05 * plain.sum((1, 2))).all())  # more ink, every stroke
+    # golden: the plain brush's marks 1.2 times as wide, rendered
+    points = torch.stack([s[torch.linspace(0, len(s) - 1, 30).round().long()] for s in strokes])
+    fp, _ = brush.footprints(points)
+    scaled = Footprint(fp.shape, fp.root, fp.direction, 1.2 * fp.width, fp.length)
+    torch.testing.assert_close(
+        simulate(points, widened, canvas), render_footprint(scaled, canvas), atol=1e-12, rtol=0
+    )
+    # image effects act on the reference, not in the brush
+    bled = EffectBrush(
+        brush,
+        [
+            (get("paper_bleed"), values("paper_bleed", sigma_mm=1.0)),
+            (get("width_scale"), values("width_scale", scale=1.2)),
+        ],
+        SPEED,
+        BOX,
+    )
+    assert [e.name for e, _ in bled.effects] == ["width_scale"]
+    torch.testing.assert_close(simulate(strokes, bled, canvas), wide, atol=0, rtol=0)
+
+
+def test_effect_brush_jacobian_equals_finite_differences(brush):
+    canvas = Canvas(size_mm=30.0, pixels=24)
+    batch = OrderBatch.build([3, 4], 16, dtype=F64)
+    nodes = torch.zeros(2, 3, 5, dtype=F64)
+    for b, n in enumerate([3, 4]):
+        tau = (1 - torch.cos(math.pi * torch.arange(n + 1, dtype=F64) / n)) / 2
+        nodes[b, 0, : n + 1] = 5 + 18 * tau
+        nodes[b, 1, : n + 1] = 8 + 10 * tau**2 + 3 * b
+        nodes[b, 2, : n + 1] = 2.0 + 0.6 * torch.sin(3 * tau)
+    widened = EffectBrush(
+        brush, [(get("width_scale"), values("width_scale", scale=1.2))], SPEED, 30.0
+    )
+    images, jac = render_jacobian(nodes, batch, widened, canvas)
+    torch.testing.assert_close(
+        images, render_points(batch.dense(nodes), widened, canvas), atol=1e-12, rtol=0
+    )
+    plain, jac_plain = render_jacobian(nodes, batch, brush, canvas)
+    assert float((jac - jac_plain).abs().max()) > 0.1  # the effect reaches the Jacobian
+    # central differences: truncation h^2 |f'''| / 6 and rounding eps |f| / h are both
+    # ~1e-10 at h = 1e-6 mm (measured error <= 2e-8, J entries up to ~4); 1e-6 leaves
+    # room for a splat window edge crossed by the step
+    h = 1e-6
+    n1 = nodes.shape[2]
+    for b, c, k in [(0, 0, 1), (0, 1, 2), (0, 2, 0), (1, 0, 3), (1, 1, 1), (1, 2, 4)]:
+        plus, minus = nodes.clone(), nodes.clone()
+        plus[b, c, k] += h
+        minus[b, c, k] -= h
+        fd = (
+            render_points(batch.dense(plus), widened, canvas)[b]
+            - render_points(batch.dense(minus), widened, canvas)[b]
+        ).reshape(-1) / (2 * h)
+        column = jac[b, :, c * n1 + k]
+        assert float(column.abs().max()) > 0.2, (b, c, k)
+        torch.testing.assert_close(column, fd, atol=1e-6, rtol=0)
+
+
+# --------------------------------------------------------------------------- effects.yaml
+
+
+def test_save_load_round_trip(tmp_path):
+    effects = [
+        (get("tracking_lag"), values("tracking_lag", tau_s=0.0123456789)),
+        (get("width_scale"), values("width_scale", scale=1.2)),
+        (get("paper_bleed"), values("paper_bleed", sigma_mm=1e-7, gain=0.3)),
+        (get("registration"), values("registration", rotation_deg=-2.5, scale=0.97)),
+    ]
+    path = tmp_path / "effects.yaml"
+    path.write_text(save_effects(effects), encoding="utf-8")
+    back = load_effects(path)
+    assert [e.name for e, _ in back] == [e.name for e, _ in effects]
+    for (e1, v1), (e2, v2) in zip(back, effects, strict=True):
+        assert e1 is e2
+        assert v1.dtype == F64
+        torch.testing.assert_close(v1, v2, atol=0, rtol=0)  # floats written exactly
+    # parameters left out take their identity; an empty list is no effect
+    assert fitted_effects([{"name": "width_scale"}])[0][1].tolist() == [1.0]
+    path.write_text("effects: []\n", encoding="utf-8")
+    assert load_effects(path) == []
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ([{"name": "ink_bleed", "params": {}}], r"unknown effect 'ink_bleed'"),
+        (
+            [{"name": "width_scale", "params": {"scal": 1.2}}],
+            r"width_scale has no parameter 'scal'",
+        ),
+        (
+            [{"name": "width_scale", "params": {"scale": 9.0}}],
+            r"width_scale\.scale = 9\.0 is outside",
+        ),
+        ([{"name": "paper_bleed", "params": {"sigma_mm": -0.1}}], r"sigma_mm = -0\.1 is outside"),
+        (
+            [{"name": "width_scale", "params": {"scale": "wide"}}],
+            r"scale must be a number, got 'wide'",
+        ),
+        ([{"name": "width_scale", "params": {"scale": True}}], r"scale must be a number, got True"),
+        ([{"name": "width_scale", "params": {"scale": float("nan")}}], r"scale must be a number"),
+        ([{"params": {}}], r"an effect needs a name"),
+        ({"name": "width_scale"}, r"effects must be a list"),
+    ],
+)
+def test_fitted_effects_refuses(spec, message):
+    with pytest.raises(TorchcalliError, match=message) as err:
+        fitted_effects(spec)
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("params", [1.2, "scale", [1.2], {"scale": 10**400}])
+def test_fitted_effects_refuses_malformed_params(params):
+    with pytest.raises(TorchcalliError):
+        fitted_effects([{"name": "width_scale", "params": params}])
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("effects:\n- name: ink_bleed\n", r"unknown effect 'ink_bleed'"),
+        ("effects:\n- name: tracking_lag\n  params: {tau: 0.1}\n", r"no parameter 'tau'"),
+        ("effects:\n- name: tracking_lag\n  params: {tau_s: 0.9}\n", r"tau_s = 0\.9 is outside"),
+        (
+            "effects:\n- name: tracking_lag\n  params: {tau_s: fast}\n",
+            r"must be a number, got 'fast'",
+        ),
+        ("effects: [name: {\n", r"is not valid YAML"),
+        ("foo: 1\n", r"must hold 'effects:"),
+        ("", r"must hold 'effects:"),
+    ],
+)
+def test_load_effects_refuses(tmp_path, text, message):
+    path = tmp_path / "effects.yaml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(TorchcalliError, match=message) as err:
+        load_effects(path)
+    assert "\n" not in str(err.value)
+
+
+def test_load_effects_refuses_missing_and_binary_files(tmp_path):
+    with pytest.raises(TorchcalliError, match=r"effects\.yaml does not exist") as err:
+        load_effects(tmp_path / "effects.yaml")
+    assert "\n" not in str(err.value)
+    path = tmp_path / "binary.yaml"
+    path.write_bytes(b"\xff\xfe\x00effects")
+    with pytest.raises(TorchcalliError, match=r"is not valid YAML") as err:
+        load_effects(path)
+    assert "\n" not in str(err.value)
