@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+import atexit
 import math
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
 import torch
 
-from torchcalli.config import register_configs
+# The suite never reads or writes the user's cache (a fetched database there would
+# change which characters exist): every test and every script it runs sees an empty
+# cache of its own. Set before torchcalli is imported.
+os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="torchcalli-tests-cache-")
+atexit.register(shutil.rmtree, os.environ["XDG_CACHE_HOME"], ignore_errors=True)
+
+from torchcalli.config import register_configs  # noqa: E402
 
 # conf/ refers to the dataclass schemas (e.g. brush/dynamic_schema) in ConfigStore
 register_configs()
