@@ -18,7 +18,7 @@ for bit and switching one effect on leaves the others' draws as they were.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 from torchcalli.errors import TorchcalliError
-from torchcalli.robot.program import APPROACH, LIFT, WRITE, paper_pose
+from torchcalli.robot.program import APPROACH, DIP, LIFT, WRITE, paper_pose
 from torchcalli.twin import arm, bristles, calibration, ink, marks, paper, scan
 from torchcalli.twin.raster import Raster, StrokePath
 
@@ -125,8 +125,6 @@ def stroke_paths(
 
 
 def _program_dips(program) -> list[int]:
-    from torchcalli.robot.program import DIP
-
     return sorted({s for _, _, seg, s in program.runs() if seg == DIP})
 
 
@@ -254,12 +252,8 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
 def _check_effects(cfg: TwinConfig, app) -> None:
     """Every effect's settings, before any work."""
     for name in EFFECTS:
-        effect = getattr(cfg, name)
-        if not isinstance(effect.enabled, bool):
+        if not isinstance(getattr(cfg, name).enabled, bool):
             raise TorchcalliError(f"twin.{name}.enabled must be true or false")
-        known = {f.name for f in fields(effect)}
-        if "enabled" not in known:  # pragma: no cover - a module without the switch
-            raise TorchcalliError(f"twin.{name} has no enabled switch")
     cfg.ink.check()
     cfg.calibration.check()
     paper.validate(cfg.paper)
