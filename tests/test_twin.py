@@ -236,3 +236,17 @@ def test_script_without_a_result(tmp_path):
     done = run_script(f"run_dir={tmp_path}")
     assert done.returncode == 2 and "holds no result.pt" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1 and not (tmp_path / "twin").exists()
+
+
+def test_the_simulated_arm_moves_the_ink_more_at_higher_writing_speed():
+    """The arm executes the program: its lag shifts the marks, more when writing faster."""
+    lag = {"velocity_feedforward": 0.0, "max_tracking_error_mm": 40.0}
+    ious = []
+    for speed in (10.0, 40.0):
+        cfg = app(write_speed_mm_s=speed)
+        result = initial("二", cfg)
+        ideal = ink(write_twin(result, TwinConfig(), cfg))
+        scan = write_twin(result, twin(arm=lag), cfg)
+        assert scan.truth["arm"]["real_time_factor"] > 0
+        ious.append(float(iou(ink(scan), ideal)))
+    assert ious[1] < ious[0] < 1.0

@@ -145,7 +145,6 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
     """
     from torchcalli.config import to_app_config
     from torchcalli.robot.export import plan_character
-    from torchcalli.robot.urdf import load_robot
     from torchcalli.simulate import as_brush
 
     cfg = as_twin_config(cfg)
@@ -159,8 +158,7 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
     timings = dict.fromkeys(("plan", "arm", "brush", "paper", "scan"), 0.0)
     t0 = time.perf_counter()
     if plan is None:
-        _, joints, _ = plan_character(list(result.trajectory.cpu()), app.robot, schedule)
-        model = load_robot(app.robot) if cfg.arm.enabled else None
+        model, joints, _ = plan_character(list(result.trajectory.cpu()), app.robot, schedule)
     else:
         model, joints = plan
     program = joints.program
@@ -177,8 +175,6 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
     t0 = time.perf_counter()
     tip = program.position_paper.numpy().astype(np.float64)
     if cfg.arm.enabled:
-        if model is None:
-            model = load_robot(app.robot)
         run = arm.execute(joints, model, paper_pose(app.robot.paper), cfg.arm)
         tip = run.tip_paper
         truth["arm"] = {
