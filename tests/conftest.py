@@ -6,6 +6,8 @@ import atexit
 import math
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -68,3 +70,25 @@ def twin(**effects):
         for key, value in settings.items():
             setattr(effect, key, value)
     return world
+
+
+def unsolved_run(out: Path, char: str, eval_pixels: int) -> Path:
+    """A run directory of scripts/optimize.py for ``char`` without the solve, in ``out``."""
+
+    done = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "scripts" / "optimize.py"),
+            f"char={char}",
+            "optimize.enabled=false",
+            f"canvas.eval_pixels={eval_pixels}",
+            "tensorboard=false",
+            f"hydra.run.dir={out}",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=dict(os.environ, OMP_NUM_THREADS="1"),
+    )
+    assert done.returncode == 0, done.stderr
+    return out

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.conftest import REPO, twin
+from tests.conftest import REPO, twin, unsolved_run
 from torchcalli.chars import load_character
 from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
 from torchcalli.errors import TorchcalliError
@@ -166,22 +166,7 @@ def script(*args: str) -> subprocess.CompletedProcess:
 def run_dir(tmp_path_factory, run):
     """A run directory with its twin scan (the page misregistered)."""
     out = tmp_path_factory.mktemp("run")
-    done = subprocess.run(
-        [
-            sys.executable,
-            str(REPO / "scripts" / "optimize.py"),
-            f"char={CHAR}",
-            "optimize.enabled=false",
-            "canvas.eval_pixels=256",
-            "tensorboard=false",
-            f"hydra.run.dir={out}",
-        ],
-        capture_output=True,
-        text=True,
-        cwd=REPO,
-        env=dict(os.environ, OMP_NUM_THREADS="1"),
-    )
-    assert done.returncode == 0, done.stderr
+    unsolved_run(out, CHAR, 256)
     from torchcalli.pipeline import load_run
 
     result, cfg = load_run(out)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.conftest import REPO, twin
+from tests.conftest import REPO, twin, unsolved_run
 from torchcalli.canvas import Canvas
 from torchcalli.chars import load_character
 from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
@@ -181,22 +181,7 @@ def run_script(*args: str) -> subprocess.CompletedProcess:
 def run_dir(tmp_path_factory):
     """A run directory of scripts/optimize.py for 二, no solve, small images."""
     out = tmp_path_factory.mktemp("run")
-    done = subprocess.run(
-        [
-            sys.executable,
-            str(REPO / "scripts" / "optimize.py"),
-            "char=二",
-            "optimize.enabled=false",
-            "canvas.eval_pixels=128",
-            "tensorboard=false",
-            f"hydra.run.dir={out}",
-        ],
-        capture_output=True,
-        text=True,
-        cwd=REPO,
-        env=dict(os.environ, OMP_NUM_THREADS="1"),
-    )
-    assert done.returncode == 0, done.stderr
+    unsolved_run(out, "二", 128)
     return out
 
 

@@ -40,7 +40,6 @@ class Diagnosis:
             (the simulation when none is chosen), and ``observed_small`` the
             observation there.
         gap: the full :func:`~torchcalli.sim2real.where.gap` dict.
-        fits: every hypothesis tried, per round.
         effects: [(effect, values (k,))] chosen, for ``effects.yaml``.
     """
 
@@ -50,7 +49,6 @@ class Diagnosis:
     fitted: np.ndarray
     observed_small: np.ndarray
     gap: dict
-    fits: list
     effects: list
 
 
@@ -63,12 +61,6 @@ def contrast(ink: np.ndarray, simulated: np.ndarray) -> np.ndarray:
     solid = ink[simulated > 0.9]
     level = float(np.percentile(solid, 90)) if solid.size >= 20 else 1.0
     return np.clip(ink / max(level, 0.2), 0.0, 1.0)
-
-
-def _resize(image: np.ndarray, pixels: int) -> np.ndarray:
-    if image.shape[0] == pixels:
-        return image
-    return cv2.resize(image, (pixels, pixels), interpolation=cv2.INTER_AREA)
 
 
 def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = None) -> Diagnosis:
@@ -104,7 +96,7 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
     lift = float(app.robot.motion.approach_speed_mm_s)
     scene = Scene(sparse, schedule, brush, canvas, app.splat, traj, eval_canvas, lift)
     regions = stroke_regions(scene.identity_strokes, canvas, cfg.region_mm)
-    small = torch.from_numpy(_resize(aligned, canvas.pixels))
+    small = torch.from_numpy(where.resample(aligned, canvas.pixels))
     chosen = select_effects(scene, small, regions, gap["character"]["iou"], cfg)
     layout = Layout.of()
     theta = layout.column("identity").clone()
@@ -171,7 +163,6 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
         fitted=fitted,
         observed_small=small.numpy(),
         gap=gap,
-        fits=chosen["rounds"],
         effects=effects,
     )
 
@@ -183,7 +174,9 @@ SIGNIFICANT = {"shift_mm": 0.5, "rotation_deg": 0.5, "scale": 0.008}
 
 def _registration_entry(observed, aligned, simulated, reg) -> dict:
     """Whether the scan was significantly off the canvas, and the gap registering removed."""
-    raw = contrast(_resize(np.asarray(observed, dtype=np.float64), simulated.shape[0]), simulated)
+    raw = contrast(
+        where.resample(np.asarray(observed, dtype=np.float64), simulated.shape[0]), simulated
+    )
     before = float(((raw - simulated) ** 2).sum())
     after = float(((aligned - simulated) ** 2).sum())
     significant = (
@@ -237,7 +230,7 @@ def recover_trajectory(character, simulated: np.ndarray, app, writer=None):
 
     su = setup(app)
     glyph = composite(character.stroke_masks(su.canvas)).numpy()
-    small = _resize(np.asarray(simulated, dtype=np.float64), su.canvas.pixels)
+    small = where.resample(np.asarray(simulated, dtype=np.float64), su.canvas.pixels)
     reg = where.register(small, glyph, su.canvas.size_mm, character=character.char)
     refs = stroke_references(reg.aligned, character, su.canvas)
     return optimize_loaded([character], su, writer, references=[refs])[0], reg

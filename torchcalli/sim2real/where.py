@@ -50,6 +50,7 @@ __all__ = [
     "Registration",
     "load_scan",
     "similarity_matrix",
+    "resample",
     "register",
     "gap",
     "overlay_map",
@@ -299,7 +300,8 @@ def similarity_matrix(
     return _mm_to_cv(a, b, size_mm, int(pixels))
 
 
-def _resample(image: np.ndarray, pixels: int) -> np.ndarray:
+def resample(image: np.ndarray, pixels: int) -> np.ndarray:
+    """(H, W) ink -> (pixels, pixels): area-averaged down, bilinear up, within [0, 1]."""
     if image.shape == (pixels, pixels):
         return image
     shrink = image.shape[0] > pixels or image.shape[1] > pixels
@@ -399,7 +401,7 @@ def register(
         if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
             raise TorchcalliError(f"{name} must be a number, got {value!r}")
     p = sim.shape[0]
-    obs = _resample(obs, p)
+    obs = resample(obs, p)
     if not _inked(sim).any():
         raise TorchcalliError("simulated has no ink > 0.5: nothing to register against")
     if not _inked(obs).any():
@@ -468,7 +470,7 @@ def _estimate(
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-7)
     for sigma_mm, fraction in _LEVELS:
         n = max(16, round(p * fraction))
-        lo, ls = _resample(obs, n), _resample(sim, n)
+        lo, ls = resample(obs, n), resample(sim, n)
         sig = sigma_mm * n / size_mm
         template, image = _blur(ls, sig), _blur(lo, sig)
         warp = _mm_to_cv(a, b, size_mm, n).astype(np.float32)
