@@ -11,9 +11,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from torchcalli.cli import prepare_argv, user_errors
+from torchcalli.config import AppConfig
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
-prepare_argv(conf_dir=CONF)  # before Hydra parses: char=思 -> char='思'; brush=foo refused
+# before Hydra parses: char=思 -> char='思'; brush=foo and unknown keys (+foo=1) refused
+prepare_argv(conf_dir=CONF, schema=AppConfig)
 
 import hydra
 from hydra.core.hydra_config import HydraConfig

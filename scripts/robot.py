@@ -28,6 +28,7 @@ from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
 from torchcalli.errors import TorchcalliError
+from torchcalli.io import load_torch
 from torchcalli.robot.config import RobotConfig
 from torchcalli.robot.export import format_summary, write_robot_outputs
 from torchcalli.schedule import Schedule
@@ -54,10 +55,7 @@ def load_result(run_dir: Path) -> dict:
     path = run_dir / "result.pt"
     if not path.is_file():
         raise TorchcalliError(f"{path} not found; run scripts/optimize.py first")
-    try:
-        result = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several kinds for a damaged file
-        raise TorchcalliError(f"cannot read {path}: {str(exc).splitlines()[0]}") from None
+    result = load_torch(path)
     trajectory = result.get("trajectory") if isinstance(result, dict) else None
     if isinstance(trajectory, torch.Tensor) and trajectory.ndim == 3:
         result["trajectory"] = list(trajectory.unbind(0))  # (S, M, 3) -> S strokes

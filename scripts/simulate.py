@@ -32,7 +32,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from torchcalli.config import CanvasConfig, register_configs, resolve_device
 from torchcalli.errors import TorchcalliError
-from torchcalli.io import atomic_write_bytes
+from torchcalli.io import atomic_write_bytes, load_torch
 from torchcalli.render import SplatConfig
 from torchcalli.schedule import Schedule, ScheduleConfig
 from torchcalli.simulate import as_brush, simulate
@@ -80,11 +80,7 @@ def _strokes_from_json(path: Path) -> tuple[list[torch.Tensor], Schedule | None]
 
 
 def _strokes_from_pt(path: Path):
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds for a corrupt or foreign file
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise TorchcalliError(f"{path} is not a readable torch file: {first}") from None
+    data = load_torch(path)
     schedule = None
     if isinstance(data, dict):
         if "trajectory" not in data:
@@ -93,8 +89,15 @@ def _strokes_from_pt(path: Path):
         if isinstance(metrics, dict) and "schedule" in metrics:  # a Result file
             schedule = Schedule.from_dict(metrics["schedule"])
         data = data["trajectory"]
-    if isinstance(data, torch.Tensor) or isinstance(data, (list, tuple)):
-        return (data if isinstance(data, torch.Tensor) else list(data)), schedule
+    if isinstance(data, torch.Tensor):
+        return data, schedule
+    if isinstance(data, (list, tuple)) and data:
+        for s, stroke in enumerate(data, 1):
+            if not isinstance(stroke, torch.Tensor):
+                raise TorchcalliError(
+                    f"{path}: stroke {s} must be an (M, 3) tensor, got {type(stroke).__name__}"
+                )
+        return list(data), schedule
     raise TorchcalliError(
         f"{path} must hold a (S, M, 3) tensor, a list of (M_s, 3) tensors or a dict with "
         f"'trajectory', got {type(data).__name__}"

@@ -114,6 +114,21 @@ def test_fit_brush_errors():
         fit_brush(np.array([[0.001, 1, 1, 1], [0.002, np.nan, 2, 2], [0.003, 2, 2, 2.0]]))
 
 
+@pytest.mark.parametrize(
+    "table, message",
+    [
+        # depths in mm instead of m: a brush that would paint nothing
+        ([[1.0, 1.8, 1.5, 0], [2.0, 2.2, 2.0, 1], [3.0, 3.0, 3.0, 1.3]], "z is in metres"),
+        ([[0.001, 1.8, 1.5, 0], [0.002, -2.2, 2, 1], [0.003, 3, 3, 1.3]], "row 2: width -2.2"),
+        ([[0.001, 1.8, -1.5, 0], [0.002, 2.2, 2, 1], [0.003, 3, 3, 1.3]], "row 1: drag -1.5"),
+        ([[0.001, 3.0, 1.5, 0], [0.002, 2.2, 2, 1], [0.003, 1.8, 3, 1.3]], "Width falls"),
+    ],
+)
+def test_fit_brush_refuses_impossible_tables(table, message):
+    with pytest.raises(TorchcalliError, match=message):
+        fit_brush(np.array(table))
+
+
 # -- scripts/calibrate.py -------------------------------------------------------------------
 
 

@@ -97,10 +97,24 @@ def test_hydra_reads_hex_as_number():
     assert parse_name(6000) == chr(0x6000)
 
 
-@pytest.mark.parametrize("bad", ["", "   ", "xyz", "U+", "110000", "D800", "思我"])
+@pytest.mark.parametrize("bad", ["", "   ", "xyz", "U+", "110000", "D800", "思我", "ab", "U+41"])
 def test_bad_names(bad):
     with pytest.raises(TorchcalliError, match="character"):
         parse_name(bad)
+
+
+@pytest.mark.parametrize(
+    "name, char", [("A", "A"), ("a", "a"), ("1", "1"), (1, "1"), ("0041", "A")]
+)
+def test_a_lone_letter_or_digit_is_itself_not_hex(name, char):
+    # hex names take 4 to 6 digits (U+ notation's): char=A is the letter, not U+000A
+    assert parse_name(name) == char
+
+
+def test_a_control_character_is_refused_in_one_line():
+    with pytest.raises(TorchcalliError, match="not a printable character") as exc:
+        parse_name("\x07")
+    assert "\n" not in str(exc.value) and "\x07" not in str(exc.value)
 
 
 def test_missing_character_names_it_and_says_how_to_fetch(tmp_path, monkeypatch):
@@ -129,6 +143,8 @@ def test_svg_parser_flattens_curves():
         ("M 0 0 L 10 Z", "needs 2 numbers"),
         ("L 0 0 L 1 1 Z", "must start with M"),
         ("M 0 0 L 1 1 # Z", "cannot read"),
+        ("M 0 0 L 1e30 1 L 1 1 Z", "SVG coordinate 1e\\+30 is outside the glyph box"),
+        ("M 0 0 L 1e400 1 L 1 1 Z", "SVG coordinate inf is outside the glyph box"),
     ],
 )
 def test_svg_errors_name_the_stroke(path, match):
@@ -167,6 +183,10 @@ def test_corrupt_files_name_file_and_stroke(tmp_path):
     record["medians"][2] = [[1, 2]]
     _write_char(tmp_path, "思", record)
     with pytest.raises(TorchcalliError, match="stroke 3: median"):
+        load_character("思", source=tmp_path)
+    record["medians"][2] = [[1, 2], [1e30, 5]]  # finite, but no glyph is that large
+    _write_char(tmp_path, "思", record)
+    with pytest.raises(TorchcalliError, match="stroke 3: median point outside the glyph box"):
         load_character("思", source=tmp_path)
     graphics = tmp_path / "graphics.txt"
     graphics.write_text('{"character": "思"}\n{broken\n', encoding="utf-8")
@@ -225,8 +245,12 @@ def test_fetched_cache_is_a_source(tmp_path, monkeypatch):
     _write_char(folder, "鬱", record)  # any record will do for the lookup
     assert load_character("鬱").source == str(folder / "鬱.json")
     assert load_character("鬱", source="cache").char == "鬱"
-    with pytest.raises(TorchcalliError, match="not in the embedded database"):
+    with pytest.raises(TorchcalliError, match="not in the embedded database") as exc:
         load_character("鬱", source="embedded")
+    # the hint names where it is, not that Make Me a Hanzi lacks it
+    assert "it is in the fetched database: leave data.source at auto" in str(exc.value)
+    with pytest.raises(TorchcalliError, match="not among the 9,574 characters"):
+        load_character("猫", source="embedded")  # in neither
 
 
 @pytest.mark.slow

@@ -62,7 +62,12 @@ def test_multirun(tmp_path):
     [
         (["char=鬱"], "python -m torchcalli.chars fetch"),
         (["char=xyz"], "cannot read character name"),
-        (["canvas.pixels=0"], "canvas pixels must be between"),
+        (["char=A"], "character A (U+0041) is not in"),  # the letter, not U+000A
+        (["char=1"], "character 1 (U+0031) is not in"),
+        (["+optimize.sampels=10"], "unknown setting optimize.sampels: optimize has"),
+        (["+foo=1"], "unknown setting foo: the top level has"),
+        (["canvas.pixels=0"], "canvas.pixels: canvas pixels must be between"),
+        (["canvas.eval_pixels=0"], "canvas.eval_pixels: canvas pixels must be between"),
         (["canvas.size_mm=-3"], "size_mm must be > 0"),
         (["device=cuda:7"], "device 'cuda:7' is not available"),
         (["data.source=/nonexistent/graphics.txt"], "does not exist"),

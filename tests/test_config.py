@@ -12,9 +12,10 @@ from hydra import compose, initialize_config_dir
 
 from tests.conftest import REPO
 from torchcalli.brush import DynamicBrush, SimpleBrush
+from torchcalli.brush.config import DynamicBrushConfig
 from torchcalli.config import AppConfig, to_app_config
 from torchcalli.errors import TorchcalliError
-from torchcalli.optimize import setup
+from torchcalli.optimize import optimize_character, setup
 from torchcalli.robot.config import RobotConfig
 
 
@@ -139,3 +140,13 @@ def test_every_twin_preset_composes_and_builds(preset):
         assert on == list(EFFECTS)
     else:
         assert on == [preset]
+
+
+def test_a_dict_config_without_a_brush_takes_the_dynamic_one():
+    # the brush is a config group on the command line; from Python it defaults
+    cfg = to_app_config({"seed": 1})
+    assert isinstance(cfg.brush, DynamicBrushConfig) and cfg.seed == 1
+    assert type(to_app_config({"brush": {"kind": "simple"}}).brush).__name__ == "SimpleBrushConfig"
+    # and the error of a bad character then names the character
+    with pytest.raises(TorchcalliError, match=r"character Ω \(U\+03A9\) is not in"):
+        optimize_character("Ω", {"seed": 1})

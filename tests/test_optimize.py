@@ -90,8 +90,10 @@ def test_result_save_load_roundtrip(er: Result, tmp_path):
     with pytest.raises(TorchcalliError, match="does not exist"):
         Result.load(tmp_path / "nope.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a torch file")
-    with pytest.raises(TorchcalliError, match="not a readable torch file"):
+    with pytest.raises(TorchcalliError, match="not a readable torch file") as exc:
         Result.load(tmp_path / "junk.pt")
+    # one line of our own: not torch's advice to load a user's file unsafely
+    assert "\n" not in str(exc.value) and "weights_only" not in str(exc.value)
     torch.save({"x": torch.zeros(1)}, tmp_path / "other.pt")
     with pytest.raises(TorchcalliError, match="not a torchcalli result"):
         Result.load(tmp_path / "other.pt")

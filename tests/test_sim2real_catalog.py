@@ -27,6 +27,7 @@ from torchcalli.sim2real.catalog import (
     load_effects,
     save_effects,
 )
+from torchcalli.sim2real.catalog import ink_depletion as ink_depletion_module
 from torchcalli.sim2real.catalog import tracking_lag as tracking_lag_module
 from torchcalli.sim2real.model import Layout, Scene, render
 from torchcalli.simulate import render_jacobian, render_points, simulate
@@ -40,26 +41,15 @@ FIELDS = ("root", "direction", "width", "length")
 
 #: A test point of every effect, away from kinks (tau > 0, sigma > 0, no clamp active).
 TEST_POINT = {
-    "tracking_lag": {"tau_s": 0.05},
+    "tracking_lag": {"lag_xx_s": 0.05, "lag_yx_s": 0.01, "lag_yy_s": 0.03, "lag_z_s": 0.04},
     "height_offset": {"height_mm": 0.4, "tilt_x": 1.0, "tilt_y": -0.5},
-    "ink_depletion": {"rate_per_100mm": 1.0},
+    "ink_depletion": {"onset_mm2": 50.0, "rate_per_100mm2": 1.0},
     "paper_bleed": {"sigma_mm": 0.6, "gain": 0.2},
     "width_scale": {"scale": 1.15},
     "registration": {"shift_x_mm": 1.5, "shift_y_mm": -1.0, "rotation_deg": 2.0, "scale": 1.03},
     "brush_response": {"length_mm": 3.0},
 }
 
-TRACKING_LAG_IDENTITY = (
-    "tracking_lag at tau_s = 0 is not the identity: points() appends the lift to the command "
-    "and _resample (tracking_lag.py, grid = ...) spreads the M output samples evenly over "
-    "the stroke plus the lift, so the last sample is lifted to z = -0.5 mm and samples "
-    "move by up to 29 mm; model._strokes applies it to every refitted row"
-)
-TRACKING_LAG_SAMPLING = (
-    "tracking_lag's 'exact discretisation' holds the command at its next sample over each "
-    "step (zero-order hold, leading by dt/2), so the lag on a ramp is v dt / (exp(dt/tau) - 1) "
-    "instead of v tau: 0.31 mm instead of 1 mm at 2 mm a sample (the diagnosis's spacing)"
-)
 BRUSH_RESPONSE_LIFTED = (
     "brush_response._lag runs through samples where the brush is lifted (z <= 0): marks the "
     "brush model zeroed get width k w_prev > 0 and paint off the paper"
@@ -202,67 +192,57 @@ def test_compensate_reference_identity(name):
 # --------------------------------------------------------------------------- tracking_lag
 
 
-def _executed_at(executed: torch.Tensor, commanded: torch.Tensor, tau: float, query: float):
-    """The executed (M, 3) path at time ``query`` s: sample i lies at the command's sample
-    time stretched by the catch-up time LIFT_TAUS tau (tracking_lag module docstring)."""
-    t = sample_times(commanded, SPEED)[0].numpy()
-    grid = t * (1.0 + tracking_lag_module.LIFT_TAUS * tau / t[-1])
-    return np.array([np.interp(query, grid, executed[:, c].numpy()) for c in range(3)])
+def test_tracking_lag_at_zero_is_the_command():
+    cmd = three_strokes()
+    out = get("tracking_lag").points(cmd, rows("tracking_lag", {}, {}, {}), written(3))
+    torch.testing.assert_close(out, cmd, atol=0, rtol=0)
 
 
-def test_tracking_lag_straight_stroke_ends_short_by_v_tau():
-    tau = 0.05
-    # dense: 0.1 mm (5 ms) a sample, so dt / tau = 0.1 and the discrete lag is within
-    # 5 % of the continuous servo's v tau (see the coarse test below)
-    cmd = straight(801)
-    out = get("tracking_lag").points(cmd, rows("tracking_lag", {"tau_s": tau}), written(1))[0]
-    t_end = 80.0 / SPEED
-    lag = SPEED * tau  # 1 mm: the steady-state lag of a first-order servo on a ramp
-    at_end = _executed_at(out, cmd, tau, t_end)
-    assert 100.0 - at_end[0] == pytest.approx(lag, rel=0.1)  # short of the end along x
-    assert at_end[1] == pytest.approx(25.0, abs=1e-9)  # not off the line
-    # still pressed: the lift starts now (the output samples are 5.6 ms apart, the first
-    # lift step drops z by ~0.2 mm, so interpolating at t_end is off by a few um)
-    assert at_end[2] == pytest.approx(2.0, abs=0.01)
-    mid = _executed_at(out, cmd, tau, t_end / 2)
-    assert 60.0 - mid[0] == pytest.approx(lag, rel=0.1)  # the same lag all along
-    # it lifts late: when the command leaves the paper (2 mm at 10 mm/s), the brush
-    # still presses (the continuous servo: 0.49 mm)
-    late = _executed_at(out, cmd, tau, t_end + 2.0 / 10.0)
-    assert 0.1 < late[2] < 10.0 * tau
-    # it never overshoots the commanded end, and the stroke is shorter on the paper
-    assert float(out[:, 0].max()) <= 100.0 + 1e-9
-    assert float(out[out[:, 2] > 0, 0].max()) < 100.0
+def test_tracking_lag_trails_a_straight_stroke_by_t_v():
+    lag = 0.05
+    cmd = straight(801)  # 0.1 mm a sample, pressed 2 mm all along
+    out = get("tracking_lag").points(
+        cmd, rows("tracking_lag", {"lag_xx_s": lag, "lag_yx_s": 0.02}), written(1)
+    )[0]
+    # no z lag: no catch-up, sample i is where the command was, T v behind
+    v = SPEED
+    torch.testing.assert_close(out[:, 0], cmd[0, :, 0] - v * lag, atol=1e-9, rtol=0)
+    assert 100.0 - float(out[-1, 0]) == pytest.approx(v * lag)  # short of the end by v tau
+    torch.testing.assert_close(out[:, 1], cmd[0, :, 1] - v * 0.02, atol=1e-9, rtol=0)  # aside
+    torch.testing.assert_close(out[:, 2], cmd[0, :, 2], atol=1e-12, rtol=0)
 
 
 def test_tracking_lag_does_not_depend_on_the_sampling():
-    tau = 0.05
     for m in (801, 41):  # 0.1 mm and 2 mm a sample (the diagnosis: about 2 mm)
         cmd = straight(m)
-        out = get("tracking_lag").points(cmd, rows("tracking_lag", {"tau_s": tau}), written(1))[0]
-        mid = _executed_at(out, cmd, tau, 80.0 / SPEED / 2)
-        assert 60.0 - mid[0] == pytest.approx(SPEED * tau, rel=0.1), m
+        out = get("tracking_lag").points(cmd, rows("tracking_lag", {"lag_xx_s": 0.05}), written(1))
+        assert 60.0 - float(out[0, m // 2, 0]) == pytest.approx(SPEED * 0.05), m
 
 
-def test_tracking_lag_rounds_a_right_angle():
-    tau = 0.05
-    a = torch.linspace(0, 1, 401, dtype=F64)
-    leg1 = torch.stack((20 + 40 * a, 20 + 0 * a, 2 + 0 * a), dim=1)
-    leg2 = torch.stack((60 + 0 * a, 20 + 40 * a, 2 + 0 * a), dim=1)[1:]
-    cmd = torch.cat((leg1, leg2))[None]  # right along y = 20, then down x = 60
-    out = get("tracking_lag").points(cmd, rows("tracking_lag", {"tau_s": tau}), written(1))[0]
-    corner = torch.tensor([60.0, 20.0], dtype=F64)
-    dist = (out[:, :2] - corner).norm(dim=1)
-    nearest = out[dist.argmin(), :2]
-    # the executed corner cuts inside (x < 60, y > 20), about v tau / 2 from the corner
-    assert nearest[0] < 60.0 and nearest[1] > 20.0
-    assert 0.2 * SPEED * tau < float(dist.min()) < SPEED * tau
-    # and the whole path stays on the inner side of both legs (an isotropic lag never
-    # overshoots)
-    assert float(out[:, 0].max()) <= 60.0 + 1e-9
-    assert float(out[:, 1].min()) >= 20.0 - 1e-9
-    # the commanded path passes through the corner exactly
-    assert float((cmd[0, :, :2] - corner).norm(dim=1).min()) == 0.0
+def test_tracking_lag_presses_late_and_lifts_late():
+    lag, lift = 0.05, 10.0
+    m = 401
+    s = torch.linspace(0, 1, m, dtype=F64)
+    cmd = torch.stack((20 + 40 * s, 25 + 0 * s, 3.0 - 2.5 * s), dim=1)[None]  # easing off
+    out = get("tracking_lag").points(
+        cmd, rows("tracking_lag", {"lag_z_s": lag}), written(1, lift=lift)
+    )[0]
+    t = sample_times(cmd, SPEED)[0]
+    vz = float((cmd[0, -1, 2] - cmd[0, 0, 2]) / t[-1])  # < 0: the press eases
+    end = cmd[0, -1]
+    # the stroke is followed LIFT_TAUS lags past its end, its M samples spread over that
+    stretch = tracking_lag_module.LIFT_TAUS * lag
+    grid = t * (1 + stretch / t[-1])
+    assert float(grid[-1] - t[-1]) == pytest.approx(stretch)
+    # while writing, the brush presses deeper than commanded by -T_z v_z
+    inside = grid < t[-1]
+    executed_z = np.interp(grid[inside].numpy(), t.numpy(), (cmd[0, :, 2] - lag * vz).numpy())
+    np.testing.assert_allclose(out[inside, 2].numpy(), executed_z, atol=1e-6)
+    # past the end it stands in the plane and rises T_z behind the command's lift:
+    # at the last sample, 1.5 T_z after the end, it is 0.5 T_z of the lift above the end
+    torch.testing.assert_close(out[-1, :2], end[:2], atol=1e-12, rtol=0)
+    assert float(out[-1, 2]) == pytest.approx(float(end[2]) - lift * 0.5 * lag)
+    assert float(out[:, 2].max()) > float(cmd[0, :, 2].max())  # pressed harder than planned
 
 
 # --------------------------------------------------------------------------- height_offset
@@ -289,34 +269,48 @@ def test_height_offset_raises_and_tilts():
 # --------------------------------------------------------------------------- footprint effects
 
 
-def test_ink_depletion_narrows_later_marks(brush):
+def test_ink_depletion_narrows_marks_past_the_onset(brush):
     pts = straight(41)  # 80 mm at 2 mm a sample, pressed throughout
     fp, _ = brush.footprints(pts)
     effect = get("ink_depletion")
-    rate = 1.5
-    out = effect.footprint(fp, pts, rows("ink_depletion", {"rate_per_100mm": rate}), written(1))
-    factor = out.width[0, 1:] / fp.width[0, 1:]  # mark 0 has width 0 (freshly dipped)
-    # golden: exp(-r L / 100 mm), L the length written so far
-    written_mm = 2.0 * torch.arange(1, 41, dtype=F64)
-    torch.testing.assert_close(factor, torch.exp(-rate * written_mm / 100), atol=1e-12, rtol=0)
-    assert bool((factor.diff() < 0).all())  # later marks narrower
-    assert float(factor[-1]) == pytest.approx(math.exp(-1.2), rel=1e-12)
+    onset, rate = 60.0, 1.5
+    params = {"onset_mm2": onset, "rate_per_100mm2": rate}
+    out = effect.footprint(fp, pts, rows("ink_depletion", params), written(1))
+    factor = out.width[0] / fp.width[0].clamp_min(1e-12)
+    # golden: exp(-r softplus(A - A0) / 100 mm^2), A the area inked up to each mark
+    swept = fp.width[0, 1:] * 2.0
+    area = torch.cat((torch.zeros(1, dtype=F64), swept.cumsum(0)))
+    knee = ink_depletion_module.KNEE_MM2
+    past = knee * torch.nn.functional.softplus((area - onset) / knee)
+    torch.testing.assert_close(out.width[0], fp.width[0] * torch.exp(-rate * past / 100))
+    pressed = fp.width[0] > 0
+    early = pressed & (area < onset - 4 * knee)
+    late = pressed & (area > onset + 4 * knee)
+    assert bool(early.any()) and bool(late.any())
+    assert float((1 - factor[early]).abs().max()) < 0.01  # a full brush keeps its width
+    assert bool((factor[late].diff() < 0).all())  # then each mark narrower than the last
     for key in ("root", "direction", "length"):
         torch.testing.assert_close(getattr(out, key), getattr(fp, key), atol=0, rtol=0)
-    # a brush that already wrote 50 mm starts narrower
-    carried = effect.footprint(
-        fp, pts, rows("ink_depletion", {"rate_per_100mm": rate}), written(1, [50.0])
-    )
-    torch.testing.assert_close(carried.width, out.width * math.exp(-rate * 0.5), atol=1e-12, rtol=0)
-    # samples off the paper write no length
+    # the loss goes with the area: marks twice as wide run dry at half the length
+    wide = Footprint(fp.shape, fp.root, fp.direction, 2 * fp.width, fp.length)
+    out_w = effect.footprint(wide, pts, rows("ink_depletion", params), written(1))
+    i = int(late.nonzero()[-1])
+    half = int(torch.searchsorted(2 * area, area[i]))  # where the wide brush has inked as much
+    factor_w = out_w.width[0] / wide.width[0].clamp_min(1e-12)
+    assert half < i / 1.5  # well before
+    assert float(factor_w[half]) <= float(factor[i]) < float(factor_w[half - 1])
+    # a brush that inked 100 mm^2 before this stroke starts drier
+    carried = effect.footprint(fp, pts, rows("ink_depletion", params), written(1, [100.0]))
+    assert bool((carried.width[0, pressed] < out.width[0, pressed]).all())
+    # samples off the paper ink nothing: the lifted part adds no area
     lifted = pts.clone()
     lifted[0, 10:20, 2] = -1.0
     fp_l, _ = brush.footprints(lifted)
-    out_l = effect.footprint(
-        fp_l, lifted, rows("ink_depletion", {"rate_per_100mm": rate}), written(1)
-    )
+    out_l = effect.footprint(fp_l, lifted, rows("ink_depletion", params), written(1))
+    swept_l = fp_l.width[0, 1:].clamp_min(0) * 2.0
+    past_l = knee * torch.nn.functional.softplus((swept_l.sum() - onset) / knee)
     assert float(out_l.width[0, -1] / fp_l.width[0, -1]) == pytest.approx(
-        math.exp(-rate * (80.0 - 20.0) / 100), rel=1e-12
+        math.exp(-rate * float(past_l) / 100), rel=1e-9
     )
 
 
@@ -381,6 +375,24 @@ def test_brush_response_paints_nothing_where_lifted(brush):
 
 
 # --------------------------------------------------------------------------- image effects
+
+
+def test_paper_bleed_compensation_moves_contours_by_a_fraction_of_a_pixel():
+    """The reference the optimiser aims for is thinned by the bleed's growth, also where
+    that is under a pixel of the optimisation canvas (1.9 mm a pixel here)."""
+    effect = get("paper_bleed")
+    mpp = BOX / 64
+    ref = torch.zeros(1, 64, 64, dtype=F64)
+    ref[0, 16:48, 30:33] = 1.0  # a 5.6 mm wide bar, 60 mm long
+    for sigma in (0.15, 0.3, 0.6):
+        theta = values("paper_bleed", sigma_mm=sigma)
+        grown_mm = effect.growth_mm(theta[None], mpp)
+        assert 0 < grown_mm < mpp  # under a pixel: rounding to whole pixels did nothing
+        out = effect.compensate_reference(ref, theta, mpp)
+        # ink lost ~ the bar's perimeter (2 x 32 px, the ends a little) times the move
+        lost = float(ref.sum() - out.sum())
+        assert lost == pytest.approx(2 * 32 * grown_mm / mpp, rel=0.25), sigma
+        assert float(out.min()) >= 0 and float(out.max()) <= 1
 
 
 def test_paper_bleed_widens_a_band(brush):
@@ -668,7 +680,7 @@ def test_effect_brush_jacobian_equals_finite_differences(brush):
 
 def test_save_load_round_trip(tmp_path):
     effects = [
-        (get("tracking_lag"), values("tracking_lag", tau_s=0.0123456789)),
+        (get("tracking_lag"), values("tracking_lag", lag_xx_s=0.0123456789)),
         (get("width_scale"), values("width_scale", scale=1.2)),
         (get("paper_bleed"), values("paper_bleed", sigma_mm=1e-7, gain=0.3)),
         (get("registration"), values("registration", rotation_deg=-2.5, scale=0.97)),
@@ -727,9 +739,12 @@ def test_fitted_effects_refuses_malformed_params(params):
     [
         ("effects:\n- name: ink_bleed\n", r"unknown effect 'ink_bleed'"),
         ("effects:\n- name: tracking_lag\n  params: {tau: 0.1}\n", r"no parameter 'tau'"),
-        ("effects:\n- name: tracking_lag\n  params: {tau_s: 0.9}\n", r"tau_s = 0\.9 is outside"),
         (
-            "effects:\n- name: tracking_lag\n  params: {tau_s: fast}\n",
+            "effects:\n- name: tracking_lag\n  params: {lag_z_s: 0.9}\n",
+            r"lag_z_s = 0\.9 is outside",
+        ),
+        (
+            "effects:\n- name: tracking_lag\n  params: {lag_z_s: fast}\n",
             r"must be a number, got 'fast'",
         ),
         ("effects: [name: {\n", r"is not valid YAML"),

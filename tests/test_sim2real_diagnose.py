@@ -73,10 +73,36 @@ def test_calibration_is_height_offset_near_the_true_height(run):
     assert d.report["chosen"]["heldout_shrink"] >= 0.5
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="known limitation: the catalog's lag (the path trailing by T v) explains a "
+    "quarter to a half of the twin arm's gap on 思 and 爱, but on most characters the "
+    "arm's overshoot and configuration-dependent lag are better fitted by paper_bleed or "
+    "left unexplained (here on 大: unexplained; 1 of 5 arm trials in the validation)",
+)
+def test_lagging_arm_is_tracking_lag(run):
+    # the validation's softer servo: gains halved, little velocity feed-forward, so
+    # each joint trails its plan by about (1 - 0.24) (Kd / Kp) v (0.09 s on joints 1-4)
+    world = twin(arm={"velocity_feedforward": 0.24, "max_tracking_error_mm": 40.0})
+    world.arm.position_gain = [0.5 * g for g in world.arm.position_gain]
+    world.arm.velocity_gain = [0.5**0.5 * g for g in world.arm.velocity_gain]
+    d = diagnosed(run, world)
+    assert d.report["verdict"]["primary"] == "tracking_lag"
+    lag = d.report["chosen"]["params"]["tracking_lag"]
+    # the executed path trails the command (a lag, not a lead), by a few hundredths of
+    # a second: the same order as the joints' own lag
+    assert 0.01 < (lag["lag_xx_s"] + lag["lag_yy_s"]) / 2 < 0.2
+    assert d.report["chosen"]["heldout_shrink"] >= 0.2
+
+
 def test_ink_running_dry_is_ink_depletion(run):
     d = diagnosed(run, twin(ink={"capacity_mm2": 250.0}))  # runs dry in each long stroke
     assert d.report["verdict"]["primary"] == "ink_depletion"
-    assert d.report["chosen"]["params"]["ink_depletion"]["rate_per_100mm"] > 0.2
+    fitted = d.report["chosen"]["params"]["ink_depletion"]
+    assert fitted["rate_per_100mm2"] > 0.2
+    # it runs dry after a share of the 250 mm^2 load: the twin's wetness falls below
+    # half its load
+    assert 25.0 < fitted["onset_mm2"] < 250.0
 
 
 def test_bleeding_paper_is_paper_bleed(run):
@@ -94,6 +120,26 @@ def test_misregistered_scan_is_registration_with_the_set_transform(run):
     assert reg["shift_mm"] == pytest.approx([1.5, -1.0], abs=0.15)
     assert reg["rotation_deg"] == pytest.approx(1.5, abs=0.15)
     assert reg["scale"] == pytest.approx(1.01, abs=0.004)
+
+
+def test_a_small_shift_of_the_writing_stays_in_the_gap(run):
+    """A shift within what differently written ink gives (a lagging arm's few tenths of
+    a mm) is not the page's: the scan is taken as it lies, not registered away."""
+    result, cfg = run
+    scan = write_twin(result, TwinConfig(name="ideal"), cfg)
+    ink = observed_ink(scan.observed)
+    px = 0.3 / cfg.canvas.eval_canvas().mm_per_px  # 0.3 mm along x
+    shifted = cv2.warpAffine(ink, np.float32([[1, 0, px], [0, 1, 0]]), ink.shape[::-1])
+    d = diagnose(result, cfg, shifted, DiagnoseConfig())
+    reg = d.report["registration"]
+    assert not reg["significant"]
+    assert abs(reg["shift_mm"][0]) == pytest.approx(0.3, abs=0.1)  # found, and reported
+    assert d.report["gap"]["iou"] < reg["iou_after"] - 0.02  # but left in the gap
+    # what is left is the catalog's to explain: a shift, which its registration fits
+    assert d.report["verdict"]["primary"] == "registration"
+    fitted = d.report["chosen"]["params"]["registration"]
+    assert abs(fitted["shift_x_mm"]) == pytest.approx(0.3, abs=0.1), fitted
+    assert abs(fitted["shift_y_mm"]) < 0.1, fitted
 
 
 @pytest.mark.parametrize("name, values", [("width_scale", [0.8]), ("brush_response", [4.0])])

@@ -153,7 +153,11 @@ def test_simulate_is_differentiable():
         (torch.zeros(2, 5, 2), r"shape \(B, M, 3\)"),
         (torch.zeros(0, 5, 3), "at least one stroke"),
         (torch.zeros(2, 1, 3), "at least 2 samples"),
-        (torch.zeros(1, 4, 3, dtype=torch.long), "floating point"),
+        (torch.zeros(1, 4, 3, dtype=torch.long), "float32 or float64"),
+        (torch.zeros(1, 4, 3, dtype=torch.float16), "float32 or float64"),  # not half the ink
+        (torch.tensor([[[0.0, 1.0, 1e6], [1.0, 1.0, 1.0]]]), r"z \(press depth"),
+        (torch.tensor([[[0.0, 1.0, 3e38], [1.0, 1.0, 1.0]]]), r"z \(press depth"),
+        (torch.tensor([[[-1e5, 1.0, 1.0], [1.0, 1.0, 1.0]]]), r"x, y must be within"),
         (torch.tensor([[[0.0, 1.0, math.nan], [1.0, 1.0, 1.0]]]), "NaN or infinite"),
         (torch.tensor([[[0.0, 1.0, math.inf], [1.0, 1.0, 1.0]]]), "NaN or infinite"),
         ([], "empty"),
@@ -289,6 +293,7 @@ def test_script_without_dipping_carries_the_state(tmp_path, monkeypatch, capsys)
         ("one.json", '{"strokes": [[[1, 2, 3]]]}', [], "at least 2 samples"),
         ("char.txt", "1 2 3", [], "must end in .json or .pt"),
         ("char.pt", b"not a torch file", [], "not a readable torch file"),
+        ("mixed.pt", "tensor-and-str", [], "stroke 2 must be an (M, 3) tensor, got str"),
         ("char.json", None, ["out=blocker/x.png"], "cannot write"),
         ("char.json", None, ["out=x.jpg"], "out must be a .png"),
         ("char.json", None, ["out=x.png", "splat.cutoff=0"], "splat.cutoff"),
@@ -298,7 +303,9 @@ def test_script_without_dipping_carries_the_state(tmp_path, monkeypatch, capsys)
 def test_script_bad_inputs_exit_2(tmp_path, monkeypatch, capsys, name, content, args, message):
     strokes_json(tmp_path)
     (tmp_path / "blocker").write_text("a file, not a folder")
-    if isinstance(content, bytes):
+    if content == "tensor-and-str":
+        torch.save([torch.zeros(10, 3), "x"], tmp_path / name)
+    elif isinstance(content, bytes):
         (tmp_path / name).write_bytes(content)
     elif content is not None:
         (tmp_path / name).write_text(content)
@@ -308,7 +315,7 @@ def test_script_bad_inputs_exit_2(tmp_path, monkeypatch, capsys, name, content, 
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:"), err
-    assert message in lines[0]
+    assert message in lines[0] and "weights_only" not in err
     assert not list(tmp_path.glob("**/*.png")) and not list(tmp_path.glob("**/*.jpg"))
 
 

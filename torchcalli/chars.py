@@ -58,6 +58,9 @@ FETCHED_NAME = "hanzi-writer-data-2.0.1"
 FULL_COUNT = 9574
 #: Line segments per quadratic / cubic Bezier when flattening outlines.
 CURVE_SEGMENTS = 12
+#: Largest |coordinate| of an outline or median, glyph units (the box is 1024 wide;
+#: Make Me a Hanzi's lie within -124..1024).
+GLYPH_LIMIT = 4096.0
 #: Supersampling factor of the anti-aliased reference masks.
 SUPERSAMPLE = 8
 
@@ -80,13 +83,15 @@ def parse_name(name: str | int) -> str:
     if not isinstance(name, str) or not name.strip():
         raise TorchcalliError(f"character name must be a non-empty string, got {name!r}")
     text = name.strip()
-    if len(text) == 1 and not text.isascii():
+    if len(text) == 1:  # the character itself, a lone letter or digit too (not hex)
+        if not text.isprintable():
+            raise TorchcalliError(f"character name {name!r} is not a printable character")
         return text
-    m = re.fullmatch(r"(?:[Uu]\+|0[xX])?([0-9A-Fa-f]{1,6})", text)
+    m = re.fullmatch(r"(?:[Uu]\+|0[xX])?([0-9A-Fa-f]{4,6})", text)
     if m is None:
         raise TorchcalliError(
             f"cannot read character name {name!r}: give the character itself (思), "
-            "U+601D or hex 601d"
+            "U+601D or hex 601d (4 to 6 digits)"
         )
     code = int(m.group(1), 16)
     if code > 0x10FFFF or 0xD800 <= code <= 0xDFFF:
@@ -139,6 +144,12 @@ def parse_svg_path(path: str, where: str = "path") -> list[np.ndarray]:
         if len(args) < n or any(a.isalpha() for a in args):
             raise TorchcalliError(f"{where}: SVG command {cmd} needs {n} numbers")
         xy = np.asarray(args, dtype=np.float64).reshape(-1, 2) if n else None
+        if xy is not None and not (np.abs(xy) <= GLYPH_LIMIT).all():  # also inf and NaN
+            bad = xy[~(np.abs(xy) <= GLYPH_LIMIT)][0]
+            raise TorchcalliError(
+                f"{where}: SVG coordinate {bad:g} is outside the glyph box "
+                f"(|x|, |y| <= {GLYPH_LIMIT:g} glyph units; the box is 1024)"
+            )
         i += 1 + n
         if cmd == "M":
             if len(current) > 1:
@@ -266,6 +277,11 @@ def _character_from_json(char: str, data: object, where: str) -> Character:
             raise TorchcalliError(f"{at}: median must be a list of [x, y] points") from None
         if med.ndim != 2 or med.shape[1] != 2 or len(med) < 2 or not np.isfinite(med).all():
             raise TorchcalliError(f"{at}: median must be at least two finite [x, y] points")
+        if not (np.abs(med) <= GLYPH_LIMIT).all():
+            raise TorchcalliError(
+                f"{at}: median point outside the glyph box "
+                f"(|x|, |y| <= {GLYPH_LIMIT:g} glyph units)"
+            )
         strokes.append(Stroke(outline=tuple(parse_svg_path(path, at)), median=med))
     return Character(char=char, strokes=tuple(strokes), source=where)
 
@@ -347,11 +363,13 @@ def load_character(name: str | int, source: str | os.PathLike | None = None) -> 
                 if found is not None:
                     return found
         where = {"auto": "the embedded set or the fetched database"}.get(src, f"the {src} database")
-        hint = (
-            _FETCH_HINT
-            if not (cache_dir() / FETCHED_NAME).is_dir()
-            else ("it is not among the 9,574 characters of Make Me a Hanzi")
-        )
+        fetched = cache_dir() / FETCHED_NAME
+        if not fetched.is_dir():
+            hint = _FETCH_HINT
+        elif src == "embedded" and _from_path(char, fetched) is not None:
+            hint = "it is in the fetched database: leave data.source at auto"
+        else:
+            hint = "it is not among the 9,574 characters of Make Me a Hanzi"
         raise TorchcalliError(f"character {char} (U+{ord(char):04X}) is not in {where}: {hint}")
     found = _from_path(char, Path(src).expanduser())
     if found is None:

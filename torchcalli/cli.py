@@ -77,11 +77,13 @@ def check_override_keys(argv: Sequence[str], schema: type) -> None:
     """Refuse ``a.b.c=value`` where ``a.b.c`` is not a setting of the dataclass ``schema``.
 
     Hydra refuses an unknown key with a multi-line message and exit code 1; this
-    names the settings there are, on one line. Keys under a field that is not a
-    dataclass (``Any``, dicts), Hydra's own and ``+``-added keys are left to Hydra.
+    names the settings there are, on one line. ``+key=`` and ``++key=`` (Hydra's
+    way to add a key) are checked too: the app reads only its schema, so an added
+    key would be ignored. Keys under a field that is not a dataclass (``Any``,
+    dicts) and Hydra's own are left to Hydra.
     """
     for arg in argv:
-        m = re.match(r"^([\w.]+)=", arg)
+        m = re.match(r"^\+{0,2}([\w.]+)=", arg)
         if not m or m.group(1).split(".")[0] == "hydra":
             continue
         node, parts = schema, m.group(1).split(".")

@@ -49,10 +49,16 @@ class CanvasConfig:
     eval_pixels: int = 512  # evaluation and exported images
 
     def canvas(self) -> Canvas:
-        return Canvas(size_mm=float(self.size_mm), pixels=int(self.pixels))
+        return self._raster("pixels")
 
     def eval_canvas(self) -> Canvas:
-        return Canvas(size_mm=float(self.size_mm), pixels=int(self.eval_pixels))
+        return self._raster("eval_pixels")
+
+    def _raster(self, key: str) -> Canvas:
+        try:
+            return Canvas(size_mm=float(self.size_mm), pixels=int(getattr(self, key)))
+        except TorchcalliError as exc:  # name the setting the user wrote
+            raise TorchcalliError(f"canvas.{key}: {exc}") from None
 
 
 @dataclass
@@ -139,6 +145,8 @@ def to_app_config(cfg: Any = None) -> AppConfig:
     if isinstance(cfg, (dict, DictConfig)):
         try:
             merged = OmegaConf.merge(OmegaConf.structured(AppConfig), cfg)
+            if OmegaConf.is_missing(merged, "brush"):  # a group on the command line only
+                merged.brush = OmegaConf.structured(DynamicBrushConfig)
             return OmegaConf.to_object(merged)
         except TorchcalliError:
             raise

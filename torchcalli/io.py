@@ -75,3 +75,28 @@ def atomic_dir(path: str | os.PathLike, fill: Callable[[Path], None]) -> Path:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return path
+
+
+def load_torch(path: str | os.PathLike, map_location="cpu"):
+    """A torch file's contents, loaded without running code from it (weights_only).
+
+    A missing, corrupt or foreign file is a user error of one line. Torch's own
+    advice for a failed safe load (load it unsafely) is wrong for a user's file and
+    is not repeated.
+    """
+    import torch
+
+    from torchcalli.errors import TorchcalliError
+
+    path = Path(path)
+    if not path.is_file():
+        raise TorchcalliError(f"{path} does not exist")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises many kinds for a corrupt or foreign file
+        text = str(exc)
+        if "Weights only load failed" in text or "weights_only" in text:
+            why = "it holds objects other than tensors and plain containers, or is damaged"
+        else:
+            why = text.strip().splitlines()[0] if text.strip() else type(exc).__name__
+        raise TorchcalliError(f"{path} is not a readable torch file: {why}") from None

@@ -31,7 +31,7 @@ from torchcalli.canvas import Canvas
 from torchcalli.chars import Character, load_character
 from torchcalli.config import AppConfig, OptimizeConfig, resolve_device, to_app_config
 from torchcalli.errors import TorchcalliError
-from torchcalli.io import atomic_write
+from torchcalli.io import atomic_write, load_torch
 from torchcalli.render import SplatConfig
 from torchcalli.schedule import Schedule
 from torchcalli.simulate import render_jacobian, render_points, simulate, stroke_footprints
@@ -169,12 +169,7 @@ class Result:
     @classmethod
     def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> Result:
         """Read a result written by :meth:`save`."""
-        try:
-            data = torch.load(path, map_location=map_location, weights_only=True)
-        except FileNotFoundError:
-            raise TorchcalliError(f"result file {path} does not exist") from None
-        except Exception as exc:  # torch raises many kinds for a corrupt or foreign file
-            raise TorchcalliError(f"{path} is not a readable torch file ({exc})") from None
+        data = load_torch(path, map_location)
         if not isinstance(data, dict):
             raise TorchcalliError(f"{path} is not a torchcalli result (not a dict)")
         missing = set(cls.__dataclass_fields__) - set(data)
@@ -402,6 +397,7 @@ def setup(cfg) -> Setup:
     _validate(opt, solver)
     app.schedule.check()
     device = resolve_device(app.device)
+    app.canvas.eval_canvas()  # checked now, not after the solve that would use it
     torch.manual_seed(app.seed)
     brush, effects = build_brush(app.brush), ()
     if app.sim2real.effects:

@@ -82,6 +82,13 @@ def _as_canvas(canvas: Canvas | None) -> Canvas:
     return canvas
 
 
+#: Largest |x|, |y| of a trajectory, mm (a sheet of paper is far smaller).
+MAX_XY_MM = 1e4
+#: Largest |z|, mm: a brush presses a few mm (calibrated to about 6) and hovers
+#: a few cm above the paper at most.
+MAX_Z_MM = 100.0
+
+
 def _check_points(points: Tensor, what: str = "points") -> None:
     if not isinstance(points, Tensor):
         raise TorchcalliError(f"{what} must be a (B, M, 3) tensor of mm, got {type(points)}")
@@ -91,10 +98,21 @@ def _check_points(points: Tensor, what: str = "points") -> None:
         raise TorchcalliError(
             f"{what} need at least one stroke of at least 2 samples, got {tuple(points.shape)}"
         )
-    if not points.is_floating_point():
-        raise TorchcalliError(f"{what} must be floating point mm, got {points.dtype}")
-    if not bool(torch.isfinite(points.detach()).all()):
-        raise TorchcalliError(f"{what} contain NaN or infinite values")
+    if points.dtype not in (torch.float32, torch.float64):
+        raise TorchcalliError(f"{what} must be float32 or float64 mm, got {points.dtype}")
+    p = points.detach()
+    xy, z = p[..., :2].abs(), p[..., 2].abs()
+    if not bool(torch.isfinite(p).all() & (xy <= MAX_XY_MM).all() & (z <= MAX_Z_MM).all()):
+        if not bool(torch.isfinite(p).all()):
+            raise TorchcalliError(f"{what} contain NaN or infinite values")
+        if not bool((xy <= MAX_XY_MM).all()):
+            raise TorchcalliError(
+                f"{what}: x, y must be within +-{MAX_XY_MM:g} mm, got {float(xy.max()):g}"
+            )
+        raise TorchcalliError(
+            f"{what}: z (press depth, mm; <= 0 above the paper) must be within "
+            f"+-{MAX_Z_MM:g} mm, got {float(z.max()):g}"
+        )
 
 
 def stack_strokes(trajectory: Tensor | Sequence[Tensor]) -> tuple[Tensor, list[int]]:

@@ -22,6 +22,8 @@ from torchcalli.errors import TorchcalliError
 
 __all__ = ["Calibration", "load_measurements", "fit_brush", "metres_to_mm"]
 
+#: Deepest press a table may hold, m (a brush's hairs are a few cm long).
+MAX_DEPTH_M = 0.05
 #: Polynomial degrees of the paper's fit: Width, Drag (lines), Offset (parabola).
 DEGREES = {"width": 1, "drag": 1, "offset": 2}
 
@@ -129,6 +131,18 @@ def fit_brush(table: np.ndarray) -> Calibration:
     if not np.isfinite(table).all():
         raise TorchcalliError("measurement table contains NaN or infinite values")
     z_m = table[:, 0]
+    if np.abs(z_m).max() > MAX_DEPTH_M:
+        raise TorchcalliError(
+            f"measurement depths reach {np.abs(z_m).max():g}: z is in metres "
+            f"(2 mm is 0.002), at most {MAX_DEPTH_M:g} m"
+        )
+    for col, name in ((1, "width"), (2, "drag")):
+        if (table[:, col] < 0).any():
+            row = int(np.flatnonzero(table[:, col] < 0)[0]) + 1
+            raise TorchcalliError(
+                f"measurement row {row}: {name} {table[row - 1, col]:g} mm is negative; "
+                "widths and drags are sizes of the mark"
+            )
     if np.unique(z_m).size < 3:
         raise TorchcalliError(
             f"fitting the Offset parabola needs measurements at 3 or more depths, "
@@ -141,4 +155,9 @@ def fit_brush(table: np.ndarray) -> Calibration:
         fits[name] = metres_to_mm(fits[f"{name}_m"])
         resid = table[:, col] - np.polyval(fits[name], z_m * M_TO_MM)
         fits[f"rms_{name}"] = float(np.sqrt(np.mean(resid**2)))
+    if not fits["width"][0] > 0:
+        raise TorchcalliError(
+            f"the fitted Width falls with press depth (slope {fits['width'][0]:g} mm/mm): "
+            "a brush pressed deeper makes wider marks; check the table's columns"
+        )
     return Calibration(rows=int(table.shape[0]), **fits)

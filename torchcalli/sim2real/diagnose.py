@@ -140,6 +140,7 @@ class Fit:
             strokes without and with the effects (each fold's own fit).
         iou_after: IoU of the all-strokes fit with the observation.
         n_params: parameters it adds.
+        folds: {effect: (F, k)} each fold's own fit.
     """
 
     effects: tuple[str, ...]
@@ -148,6 +149,7 @@ class Fit:
     heldout_after: float
     iou_after: float
     n_params: int
+    folds: dict = field(default_factory=dict, repr=False)
 
     @property
     def shrink(self) -> float:
@@ -166,6 +168,7 @@ def fit_hypotheses(
     hypotheses: list[tuple[str, ...]],
     folds: tuple[Tensor, Tensor, Tensor],
     cfg: DiagnoseConfig,
+    warm: dict[str, Tensor] | None = None,
 ) -> list[Fit]:
     """Fit every hypothesis on every fold in one LM batch and score it on held-out strokes.
 
@@ -175,14 +178,16 @@ def fit_hypotheses(
         hypotheses: each a tuple of catalog effect names.
         folds: (held (F, S), train (F, H, W), test (F, H, W)) from :func:`fold_masks`.
         cfg: the diagnosis settings.
+        warm: (F, k) fold fits of effects fitted before, to start their parameters
+            from (the greedy rounds); the others start at their ``start``.
     Returns:
         One :class:`Fit` per hypothesis, in order; its parameters are the mean of
-        the folds' fits.
+        the folds' fits, its ``folds`` the fits themselves.
     """
     held, train, test = folds
     layout = Layout.of()
     dtype = torch.float64
-    observed = observed.to(dtype) + scene.sampling_bias.to(dtype)
+    observed = observed.to(dtype)
     n_folds, n_strokes = held.shape
     rows = [(h, f) for h in range(len(hypotheses)) for f in range(n_folds)]
     fold_of = torch.tensor([f for _, f in rows])
@@ -190,6 +195,10 @@ def fit_hypotheses(
     scale = layout.column("scale")
     active = torch.stack([layout.mask(hypotheses[h]) for h, _ in rows])
     x0 = torch.where(active, start, identity).to(dtype)
+    for b, (h, f) in enumerate(rows):
+        for name in hypotheses[h]:
+            if warm and name in warm:
+                x0[b, layout.slices[layout.index(name)]] = warm[name][f].to(dtype)
     one_stroke = n_strokes == 1
     writes = held[fold_of] if one_stroke else ~held[fold_of]  # (B, S) training strokes
     row_mask = train.to(dtype)[fold_of].reshape(len(rows), -1)  # (B, H W)
@@ -261,6 +270,7 @@ def fit_hypotheses(
             if hh == h
         )
         params = {n: CATALOG[n].describe(layout.values(mean[h], n).tolist()) for n in names}
+        mine = [b for b, (hh, _) in enumerate(rows) if hh == h]  # fold order
         fits.append(
             Fit(
                 effects=tuple(names),
@@ -269,6 +279,7 @@ def fit_hypotheses(
                 heldout_after=after,
                 iou_after=float(iou(whole[h], observed)),
                 n_params=int(layout.mask(names).sum()),
+                folds={n: layout.values(x[mine], n).detach() for n in names},
             )
         )
     return fits
@@ -301,9 +312,16 @@ def select_effects(
     if best.shrink >= cfg.min_shrink and not within_noise:
         chosen = best
         while len(chosen.effects) < min(cfg.max_effects, len(names)):
-            rest = [n for n in names if n not in chosen.effects]
+            # effects that on their own shrank the held-out gap by min_gain of what the
+            # chosen ones leave (effects add about linearly), each round started from
+            # the fits so far (the chosen effects' and each single one's)
+            enough = cfg.min_gain * (1.0 - chosen.shrink)
+            rest = [f for f in singles if f.effects[0] not in chosen.effects and f.shrink >= enough]
+            if not rest:
+                break
+            warm = {f.effects[0]: f.folds[f.effects[0]] for f in rest} | chosen.folds
             tries = fit_hypotheses(
-                scene, observed, [(*chosen.effects, n) for n in rest], folds, cfg
+                scene, observed, [(*chosen.effects, *f.effects) for f in rest], folds, cfg, warm
             )
             rounds.append([_fit_dict(f) for f in tries])
             nxt = min(tries, key=lambda f: f.score(cfg.param_penalty))
@@ -330,6 +348,7 @@ def select_effects(
 
 def _fit_dict(fit: Fit) -> dict:
     d = asdict(fit)
+    d.pop("folds")
     d["effects"] = list(fit.effects)
     d["heldout_shrink"] = fit.shrink
     return d

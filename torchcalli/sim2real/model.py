@@ -14,7 +14,6 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
-import cv2
 import torch
 from torch import Tensor
 
@@ -90,30 +89,7 @@ class Scene:
     brush: object
     canvas: Canvas
     splat: SplatConfig | None = None
-    dense: Tensor | None = None
-    dense_canvas: Canvas | None = None
     lift_speed_mm_s: float = 10.0
-
-    @functools.cached_property
-    def sampling_bias(self) -> Tensor:
-        """(H, W) the model's image minus the simulation the observation is compared with:
-        the ``dense`` trajectory on ``dense_canvas``, area-averaged onto the canvas.
-
-        The fit draws fewer samples on a coarser raster than the run's evaluation;
-        adding this to the observation makes the two comparable to first order in the
-        effects' parameters. 0 without ``dense``.
-        """
-        if self.dense is None:
-            return torch.zeros(self.canvas.shape, dtype=self.trajectory.dtype)
-        canvas = self.dense_canvas or self.canvas
-        with torch.no_grad():
-            fine = simulate(
-                self.dense, self.brush, canvas, splat=self.splat, schedule=self.schedule
-            )
-        fine = (1.0 - torch.prod(1.0 - fine, 0)).double().numpy()
-        coarse = cv2.resize(fine, self.canvas.shape[::-1], interpolation=cv2.INTER_AREA)
-        model = 1.0 - torch.prod(1.0 - self.identity_strokes, 0)
-        return model - torch.from_numpy(coarse).to(model)
 
     @functools.cached_property
     def identity_marks(self) -> Footprint:
@@ -129,15 +105,18 @@ class Scene:
                 self.trajectory, self.brush, self.canvas, splat=self.splat, schedule=self.schedule
             )
 
-    def carried_mm(self) -> Tensor:
-        """(S,) mm written on paper since the last dip, before each stroke."""
-        xy, z = self.trajectory[..., :2], self.trajectory[..., 2]
-        per_stroke = ((xy[:, 1:] - xy[:, :-1]).norm(dim=-1) * (z[:, 1:] > 0)).sum(1)
+    def carried_mm2(self) -> Tensor:
+        """(S,) mm^2 of paper the model's marks inked since the last dip, before each
+        stroke (the marks' width times the path)."""
+        xy = self.trajectory[..., :2]
+        swept = self.identity_marks.width[:, 1:].clamp_min(0) * (xy[:, 1:] - xy[:, :-1]).norm(
+            dim=-1
+        )
         out, total = [], 0.0
         for s, dipped in enumerate(self.schedule.dipped):
             total = 0.0 if dipped else total
             out.append(total)
-            total += float(per_stroke[s])
+            total += float(swept[s].sum())
         return torch.tensor(out, dtype=self.trajectory.dtype)
 
 
@@ -206,7 +185,7 @@ def _strokes(scene: Scene, layout: Layout, theta: Tensor, stroke: Tensor, moved:
     points = scene.trajectory.to(theta)[stroke]  # (n, M, 3)
     written = Written(
         scene.schedule.write_speed_mm_s,
-        scene.carried_mm().to(theta)[stroke],
+        scene.carried_mm2().to(theta)[stroke],
         scene.canvas.size_mm,
         scene.lift_speed_mm_s,
     )
@@ -223,4 +202,16 @@ def _strokes(scene: Scene, layout: Layout, theta: Tensor, stroke: Tensor, moved:
     for effect, sl in zip(layout.effects, layout.slices, strict=True):
         if effect.stage == "footprint":
             fp = effect.footprint(fp, points, theta[:, sl], written)
-    return render_footprint(fp, scene.canvas, scene.splat)
+    # one stroke's rows at a time: the rasteriser sizes every window by the batch's
+    # largest mark, and a stroke's marks are alike (2.7x faster on 思, the same ink)
+    order = torch.argsort(stroke, stable=True)
+    images = [
+        render_footprint(
+            Footprint(fp.shape, *(getattr(fp, k)[rows] for k in _FIELDS)),
+            scene.canvas,
+            scene.splat,
+        )
+        for rows in order.split(torch.bincount(stroke[order]).tolist())
+        if len(rows)
+    ]
+    return torch.cat(images)[torch.argsort(order)]

@@ -54,7 +54,7 @@ def markdown(report: dict) -> str:
         f"**Verdict:** {v['primary']}"
         + (f" (effects: {', '.join(v['effects'])})" if v["effects"] else ""),
         "",
-        "## The gap (registered scan against the simulation)",
+        "## The gap (the scan against the simulation)",
         "",
         f"- IoU {g['iou']:.3f}, pixel error (mean squared ink) {g['pixel_error']['mse']:.4f}, "
         f"contour distance {g['contour_mm']['mean']:.2f} mm mean, "
@@ -64,7 +64,12 @@ def markdown(report: dict) -> str:
         f"{g['ink_ratio']:.2f} of it",
         f"- registration: shift ({reg['shift_mm'][0]:.2f}, {reg['shift_mm'][1]:.2f}) mm, "
         f"rotation {reg['rotation_deg']:.2f} deg, scale {reg['scale']:.4f}; IoU "
-        f"{reg['iou_before']:.3f} before, {reg['iou_after']:.3f} after",
+        f"{reg['iou_before']:.3f} before, {reg['iou_after']:.3f} after; "
+        + (
+            "applied: the page was off"
+            if reg["significant"]
+            else "not applied: within what differently written ink gives"
+        ),
         "",
         "![overlay](overlay.png) ![strokes](strokes.png)",
         "",

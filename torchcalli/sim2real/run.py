@@ -86,15 +86,18 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
         sim_strokes = simulate(traj, brush, eval_canvas, splat=app.splat, schedule=schedule)
     simulated = composite(sim_strokes).numpy()
     reg = where.register(observed, simulated, size_mm, character=result.char)
-    aligned = contrast(reg.aligned, simulated)
+    moved = _registration_entry(observed, contrast(reg.aligned, simulated), simulated, reg)
+    # a transform within what aligning differently written ink gives is not the page's:
+    # the scan is taken as it lies, so that a shift of the writing itself stays in the gap
+    aligned = contrast(reg.aligned, simulated) if moved["significant"] else moved["raw"]
     gap = where.gap(aligned, sim_strokes.numpy(), traj.numpy(), size_mm)
     t_where = time.perf_counter() - t0
 
     canvas = Canvas(size_mm=size_mm, pixels=int(cfg.pixels))
-    # a quarter of the samples, as the optimiser draws: marks 2 mm apart blend at 1 mm a pixel
-    sparse = torch.cat((traj[:, :-1:2], traj[:, -1:]), dim=1)
+    # every sample of the run's trajectory: with fewer, the marks of a lighter press
+    # no longer blend, and the fit makes up for the gaps with the effects' parameters
     lift = float(app.robot.motion.approach_speed_mm_s)
-    scene = Scene(sparse, schedule, brush, canvas, app.splat, traj, eval_canvas, lift)
+    scene = Scene(traj, schedule, brush, canvas, app.splat, lift)
     regions = stroke_regions(scene.identity_strokes, canvas, cfg.region_mm)
     small = torch.from_numpy(where.resample(aligned, canvas.pixels))
     chosen = select_effects(scene, small, regions, gap["character"]["iou"], cfg)
@@ -109,7 +112,6 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
     with torch.no_grad():
         fitted = render(scene, layout, theta[None])[0].numpy()
     verdict = dict(chosen["verdict"])
-    moved = _registration_entry(observed, aligned, simulated, reg)
     if moved["significant"]:  # the page itself was off: registering it removed a gap
         if chosen["chosen"] is None:
             verdict = {"primary": "registration", "effects": ["registration"]}
@@ -168,8 +170,10 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
 
 
 #: A registration transform this large is an effect of its own: the page was off.
-#: Smaller ones are within what the alignment of a differently shaped character gives.
-SIGNIFICANT = {"shift_mm": 0.5, "rotation_deg": 0.5, "scale": 0.008}
+#: Smaller ones are within what the alignment of differently written ink gives: a
+#: writing that lags shifts by a few tenths of a mm, and strokes 1 mm wider all round
+#: register about 1 % larger on a 100 mm character.
+SIGNIFICANT = {"shift_mm": 0.5, "rotation_deg": 0.5, "scale": 0.02}
 
 
 def _registration_entry(observed, aligned, simulated, reg) -> dict:
@@ -184,7 +188,11 @@ def _registration_entry(observed, aligned, simulated, reg) -> dict:
         or abs(reg.rotation_deg) >= SIGNIFICANT["rotation_deg"]
         or abs(reg.scale - 1.0) >= SIGNIFICANT["scale"]
     )
-    return {"significant": bool(significant), "shrink": 1.0 - after / before if before else 0.0}
+    return {
+        "significant": bool(significant),
+        "shrink": 1.0 - after / before if before else 0.0,
+        "raw": raw,
+    }
 
 
 def observed_ink(scan: Tensor | np.ndarray) -> np.ndarray:

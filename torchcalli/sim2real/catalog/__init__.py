@@ -77,7 +77,7 @@ class Written:
 
     Attributes:
         speed_mm_s: the schedule's writing speed (sample times from the 3-D arc length).
-        carried_mm: (N,) mm of paper written since the last dip before each stroke
+        carried_mm2: (N,) mm^2 of paper inked since the last dip before each stroke
             (0 for a freshly dipped stroke).
         size_mm: side of the character box.
         lift_speed_mm_s: how fast the program lifts the brush after a stroke's last
@@ -85,7 +85,7 @@ class Written:
     """
 
     speed_mm_s: float
-    carried_mm: Tensor
+    carried_mm2: Tensor
     size_mm: float
     lift_speed_mm_s: float = 10.0
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+import cv2
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -51,16 +53,43 @@ class PaperBleed(Effect):
 
     def compensate_reference(self, reference, values, mm_per_px):
         """Aim for the reference thinned so that the bleed grows it back: each stroke
-        image is eroded by the distance its 0.5 contour moves under the bleed."""
+        image's 0.5 contour moved inward by as far as the bleed moves it outward, to
+        1 / SUPERSAMPLE of a pixel."""
         theta = values.to(reference)[None]
-        band = torch.zeros(1, 64, 64, dtype=reference.dtype, device=reference.device)
-        w = max(2, round(4.0 / mm_per_px))  # a 4 mm wide band, the typical stroke
-        band[:, :, 32 - w // 2 : 32 - w // 2 + w] = 1.0
-        grown = float((self.image(band, theta, mm_per_px)[0, 32] > 0.5).sum()) - w
-        radius = max(0, round(grown / 2))
-        if radius == 0:
+        radius_px = self.growth_mm(theta, mm_per_px) / mm_per_px
+        if abs(radius_px) < 0.05:
             return reference
-        size = 2 * radius + 1
-        inv = 1.0 - reference[:, None]
-        eroded = 1.0 - F.max_pool2d(inv, size, stride=1, padding=radius)
-        return eroded[:, 0]
+        return move_contours(reference, -radius_px)
+
+    def growth_mm(self, theta, mm_per_px: float) -> float:
+        """How far the 0.5 contour of a 4 mm wide band (the typical stroke) moves out
+        under the bleed, mm; measured on a raster SUPERSAMPLE times finer."""
+        fine = mm_per_px / SUPERSAMPLE
+        w = round(4.0 / fine)
+        half = math.ceil(TRUNCATE * self.params[0].upper / fine) + w
+        band = torch.zeros(1, 3, 2 * half, dtype=theta.dtype)
+        band[..., half - w // 2 : half - w // 2 + w] = 1.0
+        inked = float((self.image(band, theta, fine)[0, 1] > 0.5).sum())
+        return (inked - w) / 2.0 * fine
+
+
+#: How much finer than the canvas the bleed's growth and the moved contours are drawn.
+SUPERSAMPLE = 8
+
+
+def move_contours(images, distance_px: float):
+    """(S, H, W) ink images with their 0.5 contours moved out by distance_px (in if
+    negative), to 1 / SUPERSAMPLE of a pixel: through the signed distance to the
+    contour on a finer raster, area-averaged back."""
+    out = []
+    for img in images.detach().cpu().double().numpy():
+        h, w = img.shape
+        fine = cv2.resize(img, (w * SUPERSAMPLE, h * SUPERSAMPLE), interpolation=cv2.INTER_LINEAR)
+        inside = (fine > 0.5).astype(np.uint8)
+        depth = cv2.distanceTransform(inside, cv2.DIST_L2, 5)  # fine px into the ink
+        reach = cv2.distanceTransform(1 - inside, cv2.DIST_L2, 5)  # fine px outside it
+        # the contour runs between the last fine pixel in and the first out
+        signed = np.where(inside > 0, depth - 0.5, 0.5 - reach) + distance_px * SUPERSAMPLE
+        moved = np.clip(signed + 0.5, 0.0, 1.0)
+        out.append(cv2.resize(moved, (w, h), interpolation=cv2.INTER_AREA))
+    return torch.from_numpy(np.stack(out)).to(images)

@@ -1,16 +1,25 @@
 """``tracking_lag``: the executed path lags the commanded one.
 
-A joint controller follows its reference with a lag; near the tip the executed
-path is, to first order, the commanded one through a first-order servo,
-dy/dt = T^-1 (x - y). Joints lag with different time constants, so in the paper
-plane T is a 2 x 2 matrix, not a number: T = tau [[1 + a, b - w], [b + w, 1 - a]]
-(tau the mean lag, a and b its anisotropy, w a turn of the lag; |a|, |b| <= 0.6
-keep the servo stable), and z lags by tau. A lag along the motion rounds
-corners and, when the command lifts the brush straight up after a stroke's last
-sample, leaves the brush catching up: it lifts late in z and short of the end by
-about v tau; the anisotropic and turning parts offset the stroke sideways by
-about (T - tau I) v. The executed path is sampled at the stroke's sample times
-stretched by the catch-up time (LIFT_TAUS tau), so tau = 0 is the command itself.
+A servo that follows a smooth command x(t) without full velocity feed-forward
+trails it by a lag proportional to the velocity: to first order in the servo's
+time constants the executed path is y = x - T dx/dt, the steady-state error of
+a type-1 loop. A joint-space controller lags each joint by its own time constant,
+so near the tip T is a matrix: in the paper plane a full 2 x 2 (the joints' lags
+mixed by the arm's Jacobian: anisotropic, and a turn where the axes do not line
+up with the joints), and along z one more lag, which presses the brush late when
+a stroke deepens and keeps it pressed when it eases: a stroke whose command lifts
+off at its end still presses T_z v_z there. After the last sample the program
+lifts the brush straight up at the lift speed; the lagging brush presses on for
+about T_z, catching up with the stroke's end meanwhile, so the executed stroke is
+followed that much longer (its M samples spread over the stroke and the catch-up).
+The velocity is that of the schedule (the sample times of the 3-D arc length at
+the writing speed). At T = 0 the executed path is the command.
+
+Why the steady-state form and not a first-order filter: the arm is already moving
+when a stroke starts (it descends along the approach), so a filter started at rest
+on the first sample misses the lag there; and the form is linear in T, which the
+fit converges on from anywhere. What it leaves is the arm's configuration
+dependence and overshoot.
 """
 
 from __future__ import annotations
@@ -21,16 +30,29 @@ from torchcalli.schedule import sample_times
 from torchcalli.sim2real.catalog import Effect, Param, Written, register
 
 #: Samples of the lift appended to each stroke.
-LIFT_SAMPLES = 12
-#: The brush is followed this many time constants past the stroke's last sample.
-LIFT_TAUS = 4.0
+LIFT_SAMPLES = 8
+#: The stroke is followed this many z lags past its last sample.
+LIFT_TAUS = 1.5
+
+
+def velocity(points: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """(N, M, 3) mm at times t (N, M) s -> (N, M, 3) mm/s: central differences inside,
+    one-sided at the ends."""
+    if points.shape[1] < 2:
+        return torch.zeros_like(points)
+    ahead = torch.cat((points[:, 1:], points[:, -1:]), dim=1)
+    behind = torch.cat((points[:, :1], points[:, :-1]), dim=1)
+    t_ahead = torch.cat((t[:, 1:], t[:, -1:]), dim=1)
+    t_behind = torch.cat((t[:, :1], t[:, :-1]), dim=1)
+    return (ahead - behind) / (t_ahead - t_behind).clamp_min(1e-9)[..., None]
 
 
 def _interp(t: torch.Tensor, y: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
-    """(N, K, 3) samples at times t (N, K) -> (N, m, 3) at times grid (N, m), linearly."""
+    """(N, K, 3) samples at times t (N, K) -> (N, m, 3) at times grid (N, m), linearly;
+    a grid time on a knot gives that knot's sample (the first of equal knots)."""
     n, k = t.shape
     m = grid.shape[1]
-    idx = torch.searchsorted(t.detach().contiguous(), grid.detach().contiguous(), right=True)
+    idx = torch.searchsorted(t.detach().contiguous(), grid.detach().contiguous())
     idx = idx.clamp(1, k - 1)
     t0, t1 = t.gather(1, idx - 1), t.gather(1, idx)
     w = ((grid - t0) / (t1 - t0).clamp_min(1e-12)).clamp(0, 1)[..., None]
@@ -43,49 +65,31 @@ def _interp(t: torch.Tensor, y: torch.Tensor, grid: torch.Tensor) -> torch.Tenso
 class TrackingLag(Effect):
     name = "tracking_lag"
     stage = "points"
-    doc = "the executed path lags the commanded one (first-order servo, 2 x 2 in the plane)"
+    doc = "the executed path trails the command by T v (T: 2 x 2 in the plane and a z lag, s)"
     params = (
-        Param("tau_s", 0.0, 0.03, 0.0, 0.5, 0.05, "s"),
-        Param("aniso_a", 0.0, 0.0, -0.6, 0.6, 0.2, ""),
-        Param("aniso_b", 0.0, 0.0, -0.6, 0.6, 0.2, ""),
-        Param("turn", 0.0, 0.0, -1.0, 1.0, 0.2, ""),
+        Param("lag_xx_s", 0.0, 0.03, -0.1, 0.5, 0.05, "s"),
+        Param("lag_xy_s", 0.0, 0.0, -0.3, 0.3, 0.05, "s"),
+        Param("lag_yx_s", 0.0, 0.0, -0.3, 0.3, 0.05, "s"),
+        Param("lag_yy_s", 0.0, 0.03, -0.1, 0.5, 0.05, "s"),
+        Param("lag_z_s", 0.0, 0.03, -0.1, 0.5, 0.05, "s"),
     )
 
     def points(self, points, theta, written: Written):
         n, m, _ = points.shape
-        tau = theta[:, 0].clamp_min(1e-6)  # (N,) s; 0 itself is the command, below
-        a, b, w = theta[:, 1], theta[:, 2], theta[:, 3]
-        shape = torch.stack(
-            (torch.stack((1 + a, b - w), -1), torch.stack((b + w, 1 - a), -1)), dim=-2
-        )
-        lag = tau[:, None, None] * shape  # (N, 2, 2) s
         t = sample_times(points, written.speed_mm_s)
-        # the program's lift after the last sample: straight up at the lift speed
-        last = points[:, -1]
-        rise = (last[:, 2].clamp_min(0) + 0.5) / written.lift_speed_mm_s  # (N,) s to clear
-        dur = rise[:, None] + LIFT_TAUS * tau[:, None]
-        s = torch.linspace(0, 1, LIFT_SAMPLES + 1, dtype=points.dtype)[None, 1:] * dur
-        lift = last[:, None].expand(n, LIFT_SAMPLES, 3).clone()
-        lift[..., 2] = last[:, 2, None] - written.lift_speed_mm_s * s
-        cmd = torch.cat((points, lift), dim=1)
+        vx, vy, vz = velocity(points, t).unbind(-1)
+        lag = theta[:, :, None]  # (N, 5, 1) s
+        dx = lag[:, 0] * vx + lag[:, 1] * vy
+        dy = lag[:, 2] * vx + lag[:, 3] * vy
+        written_path = points - torch.stack((dx, dy, lag[:, 4] * vz), dim=-1)
+        # the lift: the command rises from the last sample at the lift speed, the
+        # brush follows T_z later; in the plane it stands, so the brush catches up
+        extra = LIFT_TAUS * lag[:, 4].clamp_min(0)  # (N, 1) s
+        s = torch.linspace(0, 1, LIFT_SAMPLES + 1, dtype=points.dtype)[None, 1:] * extra
+        lift = points[:, -1:].expand(n, LIFT_SAMPLES, 3)
+        rise = written.lift_speed_mm_s * (s - lag[:, 4])
+        lift = torch.cat((lift[..., :2], lift[..., 2:] - rise[..., None]), dim=-1)
         times = torch.cat((t, t[:, -1:] + s), dim=1)
-        dt = times.diff(dim=1).clamp_min(1e-9)  # (N, K-1)
-        # exact for a command moving in a straight line between samples (first-order
-        # hold): y1 = x1 - E (x0 - y0) - (I - E) T (x1 - x0) / dt, E = exp(-dt T^-1)
-        eye = torch.eye(2, dtype=points.dtype)
-        decay = torch.linalg.matrix_exp(-dt[..., None, None] * torch.linalg.inv(lag)[:, None])
-        hold = (eye - decay) @ lag[:, None] / dt[..., None, None]  # (N, K-1, 2, 2)
-        decay_z = torch.exp(-dt / tau[:, None])
-        hold_z = (1 - decay_z) * tau[:, None] / dt
-        y = [cmd[:, 0]]
-        for i in range(1, cmd.shape[1]):
-            x0, x1, y0 = cmd[:, i - 1], cmd[:, i], y[-1]
-            e, h = decay[:, i - 1], hold[:, i - 1]
-            xy = x1[:, :2] - (e @ (x0 - y0)[:, :2, None])[..., 0]
-            xy = xy - (h @ (x1 - x0)[:, :2, None])[..., 0]
-            z = x1[:, 2] - decay_z[:, i - 1] * (x0 - y0)[:, 2] - hold_z[:, i - 1] * (x1 - x0)[:, 2]
-            y.append(torch.cat((xy, z[:, None]), dim=1))
-        stretch = LIFT_TAUS * theta[:, :1].clamp_min(0) / t[:, -1:].clamp_min(1e-9)
-        executed = _interp(times, torch.stack(y, dim=1), t * (1.0 + stretch))
-        # the servo tends to the command as tau -> 0: at 0 it is the command exactly
-        return torch.where(theta[:, 0, None, None] > 0, executed, points)
+        path = torch.cat((written_path, lift), dim=1)
+        stretch = extra / t[:, -1:].clamp_min(1e-9)
+        return _interp(times, path, t * (1.0 + stretch))
