@@ -105,20 +105,6 @@ class Scene:
                 self.trajectory, self.brush, self.canvas, splat=self.splat, schedule=self.schedule
             )
 
-    def carried_mm2(self) -> Tensor:
-        """(S,) mm^2 of paper the model's marks inked since the last dip, before each
-        stroke (the marks' width times the path)."""
-        xy = self.trajectory[..., :2]
-        swept = self.identity_marks.width[:, 1:].clamp_min(0) * (xy[:, 1:] - xy[:, :-1]).norm(
-            dim=-1
-        )
-        out, total = [], 0.0
-        for s, dipped in enumerate(self.schedule.dipped):
-            total = 0.0 if dipped else total
-            out.append(total)
-            total += float(swept[s].sum())
-        return torch.tensor(out, dtype=self.trajectory.dtype)
-
 
 def render(
     scene: Scene,
@@ -185,7 +171,7 @@ def _strokes(scene: Scene, layout: Layout, theta: Tensor, stroke: Tensor, moved:
     points = scene.trajectory.to(theta)[stroke]  # (n, M, 3)
     written = Written(
         scene.schedule.write_speed_mm_s,
-        scene.carried_mm2().to(theta)[stroke],
+        torch.zeros(len(stroke), dtype=theta.dtype),  # every stroke freshly dipped: above
         scene.canvas.size_mm,
         scene.lift_speed_mm_s,
     )

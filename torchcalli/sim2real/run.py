@@ -86,10 +86,11 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
         sim_strokes = simulate(traj, brush, eval_canvas, splat=app.splat, schedule=schedule)
     simulated = composite(sim_strokes).numpy()
     reg = where.register(observed, simulated, size_mm, character=result.char)
-    moved = _registration_entry(observed, contrast(reg.aligned, simulated), simulated, reg)
+    registered = contrast(reg.aligned, simulated)
+    moved = _registration_entry(observed, registered, simulated, reg)
     # a transform within what aligning differently written ink gives is not the page's:
     # the scan is taken as it lies, so that a shift of the writing itself stays in the gap
-    aligned = contrast(reg.aligned, simulated) if moved["significant"] else moved["raw"]
+    aligned = registered if moved["significant"] else moved["raw"]
     gap = where.gap(aligned, sim_strokes.numpy(), traj.numpy(), size_mm)
     t_where = time.perf_counter() - t0
 
