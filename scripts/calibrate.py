@@ -12,13 +12,16 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+from torchcalli.cli import prepare_argv, run_hydra, user_errors
+
+prepare_argv(("measurements", "out"))  # paths as typed
+
 import hydra
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import MissingMandatoryValue
 
 from torchcalli.brush.calibration import fit_brush, load_measurements
-from torchcalli.cli import user_errors
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write_text
 
@@ -49,4 +52,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_hydra(main)

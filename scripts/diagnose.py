@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from torchcalli.cli import prepare_argv, quiet_hydra, user_errors
+from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
 from torchcalli.sim2real.diagnose import DiagnoseConfig
 
 
@@ -126,4 +126,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_hydra(main)

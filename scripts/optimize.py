@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from torchcalli.cli import prepare_argv, user_errors
+from torchcalli.cli import prepare_argv, run_hydra, user_errors
 from torchcalli.config import AppConfig
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
@@ -35,4 +35,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_hydra(main)

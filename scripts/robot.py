@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from torchcalli.cli import prepare_argv, quiet_hydra, user_errors
+from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
 
 prepare_argv(("run_dir",), conf_dir=Path(__file__).resolve().parents[1] / "conf")  # quote the path
 quiet_hydra()  # this job writes only into DIR/robot: no Hydra run folder, no log file
@@ -28,7 +28,7 @@ from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
 from torchcalli.errors import TorchcalliError
-from torchcalli.io import load_torch
+from torchcalli.io import check_complete, load_torch
 from torchcalli.robot.config import RobotConfig
 from torchcalli.robot.export import format_summary, write_robot_outputs
 from torchcalli.schedule import Schedule
@@ -52,6 +52,7 @@ def load_result(run_dir: Path) -> dict:
         raise TorchcalliError(
             f"run_dir {run_dir} is not a folder; pass the run directory of scripts/optimize.py"
         )
+    check_complete(run_dir)
     path = run_dir / "result.pt"
     if not path.is_file():
         raise TorchcalliError(f"{path} not found; run scripts/optimize.py first")
@@ -83,4 +84,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_hydra(main)

@@ -13,11 +13,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from torchcalli.cli import prepare_argv, user_errors
+from torchcalli.cli import prepare_argv, run_hydra, user_errors
 
 prepare_argv(keys=(), conf_dir=Path(__file__).resolve().parents[1] / "conf")  # brush=foo refused
 
-import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,7 +31,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from torchcalli.config import CanvasConfig, register_configs, resolve_device
 from torchcalli.errors import TorchcalliError
-from torchcalli.io import atomic_write_bytes, load_torch
+from torchcalli.io import atomic_write_bytes, load_trajectory
 from torchcalli.render import SplatConfig
 from torchcalli.schedule import Schedule, ScheduleConfig
 from torchcalli.simulate import as_brush, simulate
@@ -55,68 +54,6 @@ class SimulateConfig:
 
 register_configs()
 ConfigStore.instance().store(name="simulate_schema", node=SimulateConfig)
-
-
-def _strokes_from_json(path: Path) -> tuple[list[torch.Tensor], Schedule | None]:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise TorchcalliError(f"{path} is not valid JSON: {exc}") from None
-    if not isinstance(data, dict) or not isinstance(data.get("strokes"), list):
-        raise TorchcalliError(f'{path} must hold {{"strokes": [[[x, y, z], ...], ...]}} in mm')
-    strokes = []
-    for s, stroke in enumerate(data["strokes"]):
-        ok = isinstance(stroke, list) and all(
-            isinstance(p, list)
-            and len(p) == 3
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
-            for p in stroke
-        )
-        if not ok or not stroke:
-            raise TorchcalliError(f"{path}: stroke {s} must be a list of [x, y, z] points in mm")
-        strokes.append(torch.tensor(stroke, dtype=torch.float32))
-    schedule = Schedule.from_dict(data["schedule"]) if "schedule" in data else None
-    return strokes, schedule
-
-
-def _strokes_from_pt(path: Path):
-    data = load_torch(path)
-    schedule = None
-    if isinstance(data, dict):
-        if "trajectory" not in data:
-            raise TorchcalliError(f"{path} holds a dict without the key 'trajectory'")
-        metrics = data.get("metrics")
-        if isinstance(metrics, dict) and "schedule" in metrics:  # a Result file
-            schedule = Schedule.from_dict(metrics["schedule"])
-        data = data["trajectory"]
-    if isinstance(data, torch.Tensor):
-        return data, schedule
-    if isinstance(data, (list, tuple)) and data:
-        for s, stroke in enumerate(data, 1):
-            if not isinstance(stroke, torch.Tensor):
-                raise TorchcalliError(
-                    f"{path}: stroke {s} must be an (M, 3) tensor, got {type(stroke).__name__}"
-                )
-        return list(data), schedule
-    raise TorchcalliError(
-        f"{path} must hold a (S, M, 3) tensor, a list of (M_s, 3) tensors or a dict with "
-        f"'trajectory', got {type(data).__name__}"
-    )
-
-
-def load_trajectory(path: Path):
-    """Strokes from a .json or .pt file, and the file's writing schedule if it has one.
-
-    Returns:
-        A (S, M, 3) tensor or a list of (M_s, 3) tensors, and a Schedule or None.
-    """
-    if not path.is_file():
-        raise TorchcalliError(f"trajectory file not found: {path}")
-    if path.suffix.lower() == ".json":
-        return _strokes_from_json(path)
-    if path.suffix.lower() == ".pt":
-        return _strokes_from_pt(path)
-    raise TorchcalliError(f"trajectory file must end in .json or .pt, got {path.name}")
 
 
 def _png(ink: torch.Tensor) -> bytes:
@@ -172,4 +109,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_hydra(main)

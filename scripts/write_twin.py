@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from torchcalli.cli import prepare_argv, quiet_hydra, user_errors
+from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
 from torchcalli.twin import TwinConfig
 
 
@@ -97,4 +97,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_hydra(main)

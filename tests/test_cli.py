@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
 import pytest
 
 from tests.conftest import REPO
+from torchcalli.chars import EMBEDDED_DIR
 from torchcalli.cli import quote_overrides
 
 
@@ -23,9 +25,14 @@ from torchcalli.cli import quote_overrides
         (["char=4e00"], ["char='4e00'"]),
         (["-m", "char=思,我,空"], ["-m", "char='思','我','空'"]),
         (["char='思',我"], ["char='思','我'"]),
-        (["char=choice('思','我')"], ["char=choice('思','我')"]),
         (["+char=思", "canvas.pixels=64"], ["+char='思'", "canvas.pixels=64"]),
         (["seed=3", "chars=x"], ["seed=3", "chars=x"]),
+        # non-ASCII text in any key; choice() of characters becomes the plain sweep
+        (["data.source=/数据/g.txt"], ["data.source='/数据/g.txt'"]),
+        (["out=/tmp/it's/数"], ['out="/tmp/it\'s/数"']),
+        (["x=[思,a]", "y=choice(1,2)"], ["x=['思',a]", "y=choice(1,2)"]),
+        (["-m", "char=choice(思,我)"], ["-m", "char='思','我'"]),
+        (["-m", "char=choice('思','我')"], ["-m", "char='思','我'"]),
     ],
 )
 def test_quote_overrides(argv, expected):
@@ -88,6 +95,41 @@ def test_mistyped_key_fails_at_once(tmp_path):
     assert "pixel" in done.stderr and not (tmp_path / "run" / "metrics.json").exists()
     done = run_optimize(tmp_path, "canvas.pixels=many", *FAST)
     assert done.returncode != 0 and "pixels" in done.stderr
+
+
+@pytest.mark.parametrize(
+    "arg, needle",
+    [
+        ("canvas.pixels=many", "canvas.pixels=many: Value 'many' of type 'str' could not be"),
+        ("optimize.samples=[1", "cannot parse the overrides: no viable alternative"),
+        ("hydra.run.dir={file}", "File exists: "),
+    ],
+)
+def test_hydra_errors_exit_2_with_one_line(tmp_path, arg, needle):
+    """Hydra's own errors (a value of the wrong type, a bad override, a run folder that
+    is a file) are one line and exit 2, as the project's are."""
+    (tmp_path / "a_file").write_text("")
+    cmd = [sys.executable, str(REPO / "scripts" / "optimize.py"), "char=思", *FAST]
+    cmd.append(arg.format(file=tmp_path / "a_file"))
+    if "hydra.run.dir" not in arg:
+        cmd.append(f"hydra.run.dir={tmp_path}/run")
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1 and needle in lines[0], done.stderr
+
+
+def test_non_ascii_values_in_any_key(tmp_path):
+    """A path with Chinese in it is taken unquoted, as ``char`` is, and so is a sweep."""
+    data = tmp_path / "数据"
+    data.mkdir()
+    shutil.copy(EMBEDDED_DIR / "思.json", data / "思.json")
+    shutil.copy(EMBEDDED_DIR / "我.json", data / "我.json")
+    done = run_optimize(tmp_path, "char=思", f"data.source={data}", *FAST)
+    assert done.returncode == 0, done.stderr
+    done = run_optimize(tmp_path, "-m", "char=choice(思,我)", f"data.source={data}", *FAST)
+    assert done.returncode == 0, done.stderr
+    got = sorted(metrics(tmp_path / "multi" / str(i))["char"] for i in range(2))
+    assert got == sorted("思我")
 
 
 #: Overrides that keep the command-line tests quick (no optimisation).

@@ -96,6 +96,8 @@ def parse_name(name: str | int) -> str:
     code = int(m.group(1), 16)
     if code > 0x10FFFF or 0xD800 <= code <= 0xDFFF:
         raise TorchcalliError(f"character name {name!r} is not a valid Unicode code point")
+    if not chr(code).isprintable():
+        raise TorchcalliError(f"character name {name!r} is not a printable character")
     return chr(code)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 import re
 import sys
 import types
@@ -12,35 +13,77 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TypeVar
 
-from torchcalli.errors import TorchcalliError
+from torchcalli.errors import TorchcalliError, first_line
 
 T = TypeVar("T")
 
 _QUOTED = re.compile(r"""^(['"]).*\1$""", re.S)
 _SWEEP = re.compile(r"^\w+\(.*\)$", re.S)
+_CALL = re.compile(r"^(\w+)\((.*)\)$", re.S)
 
 
-def _quote_list(value: str) -> str:
-    parts = value.split(",")
-    return ",".join(p if _QUOTED.match(p) or p == "" else f"'{p}'" for p in parts)
+def _split(value: str) -> list[str]:
+    """``value`` split at its top-level commas (not inside quotes, brackets or calls)."""
+    parts, depth, quote, start = [], 0, None, 0
+    for i, ch in enumerate(value):
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "'\"":
+            quote = ch
+        elif ch in "([{":
+            depth += 1
+        elif ch in ")]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            parts.append(value[start:i])
+            start = i + 1
+    return [*parts, value[start:]]
+
+
+def _quote_list(value: str, always: bool) -> str:
+    return ",".join(_quote_element(part, always) for part in _split(value))
+
+
+def _quote_element(element: str, always: bool) -> str:
+    """One element of a value, quoted when ``always`` or when it holds non-ASCII text.
+
+    Sweeps (``choice(思,我)``) and lists (``[a,b]``) are quoted element by element;
+    quoted elements and keyword arguments (``range(start=1)``) are left as they are.
+    """
+    text = element.strip()
+    if text == "" or _QUOTED.match(text):
+        return element
+    call = _CALL.match(text)
+    if call and call.group(1) == "choice" and not re.search(r"\w+=", call.group(2)):
+        if always or not text.isascii():  # Hydra hands each choice to its job unquoted
+            return _quote_list(call.group(2), always)  # the same sweep: a,b
+    if call:
+        return f"{call.group(1)}({_quote_list(call.group(2), always)})"
+    if text.startswith("[") and text.endswith("]"):
+        return f"[{_quote_list(text[1:-1], always)}]"
+    if re.match(r"^\w+=", text) or not (always or not text.isascii()):
+        return element
+    mark = next((q for q in "'\"" if q not in text), None)
+    return element if mark is None else f"{mark}{text}{mark}"
 
 
 def quote_overrides(argv: Sequence[str], keys: Sequence[str] = ("char",)) -> list[str]:
-    """Quote the values of string overrides before Hydra's lexer sees them.
+    """Quote the values of overrides before Hydra's lexer sees them.
 
-    Hydra's override grammar rejects an unquoted non-ASCII value (``char=思``) and
-    reads ``char=4e00`` as a float. Each comma-separated element of ``key=value``
-    is wrapped in single quotes unless already quoted, so ``char=思`` becomes
-    ``char='思'`` and the multirun sweep ``char=思,我`` becomes ``char='思','我'``.
-    Sweep functions (``choice(...)``) and quoted values are left as they are.
+    Hydra's override grammar rejects an unquoted non-ASCII value (``char=思``,
+    ``data.source=/data/数据/graphics.txt``) and reads ``char=4e00`` as a float.
+    Every comma-separated element of a string setting named in ``keys`` is wrapped
+    in single quotes unless already quoted, and in any other setting each element
+    that holds non-ASCII text: ``char=思`` becomes ``char='思'``, the multirun sweep
+    ``char=思,我`` becomes ``char='思','我'``, and so does ``char=choice(思,我)``
+    (Hydra would hand each choice to its job unquoted).
     """
     out = []
     for arg in argv:
         m = re.match(r"^(\+{0,2})([\w.]+)=(.*)$", arg, re.S)
-        if m and m.group(2) in keys and not _QUOTED.match(m.group(3)):
-            value = m.group(3)
-            if not _SWEEP.match(value):
-                arg = f"{m.group(1)}{m.group(2)}={_quote_list(value)}"
+        if m and not _QUOTED.match(m.group(3)):
+            value = _quote_list(m.group(3), always=m.group(2) in keys)
+            arg = f"{m.group(1)}{m.group(2)}={value}"
         out.append(arg)
     return out
 
@@ -108,8 +151,9 @@ def prepare_argv(
     """Prepare ``sys.argv`` for Hydra: quote string values, check group options and keys.
 
     A wrong group option or an unknown setting of ``schema`` prints one line and
-    exits with code 2.
+    exits with code 2. From here on, Ctrl-C before the job starts prints one line.
     """
+    sys.excepthook = _interrupted
     sys.argv[1:] = quote_overrides(sys.argv[1:], keys)
     try:
         if conf_dir is not None:
@@ -137,7 +181,8 @@ def quiet_hydra() -> None:
 
 
 def user_errors(fn: Callable[..., T]) -> Callable[..., T]:
-    """Turn a :class:`TorchcalliError` into one line on stderr and exit code 2."""
+    """Turn a :class:`TorchcalliError` into one line on stderr and exit code 2, Ctrl-C into
+    one line and exit code 130."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -146,5 +191,49 @@ def user_errors(fn: Callable[..., T]) -> Callable[..., T]:
         except TorchcalliError as exc:
             print(f"error: {exc}", file=sys.stderr)
             sys.exit(2)
+        except KeyboardInterrupt as exc:
+            print(f"error: {exc or 'interrupted (Ctrl-C)'}", file=sys.stderr)
+            sys.exit(130)
 
     return wrapper
+
+
+def _hydra_message(exc: BaseException) -> str:
+    from hydra.errors import OverrideParseException
+
+    if isinstance(exc, OverrideParseException):
+        return (
+            f"cannot parse the overrides: {first_line(exc)} (the grammar: "
+            "https://hydra.cc/docs/advanced/override_grammar/basic/)"
+        )
+    if isinstance(exc, OSError) and exc.filename is not None:
+        return f"{exc.strerror or first_line(exc)}: {exc.filename}"
+    cause = exc.__cause__
+    return first_line(exc) + (f": {first_line(cause)}" if cause is not None else "")
+
+
+def run_hydra(main: Callable[[], object]) -> None:
+    """Call a ``@hydra.main`` function; Hydra's own errors print one line and exit 2.
+
+    Hydra prints its errors (a bad override, a value of the wrong type, a run
+    directory it cannot make) on several lines and exits with code 1. Here Hydra
+    raises them (``HYDRA_FULL_ERROR``) and each becomes one line. Other exceptions
+    are not user errors and keep their traceback.
+    """
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    os.environ["HYDRA_FULL_ERROR"] = "1"
+    try:
+        main()
+    except (HydraException, OmegaConfBaseException, OSError) as exc:
+        print(f"error: {_hydra_message(exc)}", file=sys.stderr)
+        sys.exit(2)
+
+
+def _interrupted(kind, value, tb) -> None:
+    """``sys.excepthook``: Ctrl-C before a job starts (while torch imports) is one line."""
+    if issubclass(kind, KeyboardInterrupt):
+        print("error: interrupted (Ctrl-C)", file=sys.stderr)
+    else:
+        sys.__excepthook__(kind, value, tb)

@@ -15,7 +15,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from torchcalli.brush.config import DynamicBrushConfig, SimpleBrushConfig
 from torchcalli.canvas import Canvas
-from torchcalli.errors import TorchcalliError
+from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.lm import LMConfig
 from torchcalli.render import SplatConfig
 from torchcalli.robot.config import RobotConfig
@@ -133,7 +133,7 @@ def _brush_config(brush: Any) -> SimpleBrushConfig | DynamicBrushConfig:
     try:
         return OmegaConf.to_object(OmegaConf.merge(schema, brush))
     except Exception as exc:  # omegaconf's ValidationError / ConfigKeyError
-        raise TorchcalliError(f"bad brush config: {str(exc).splitlines()[0]}") from None
+        raise TorchcalliError(f"bad brush config: {first_line(exc)}") from None
 
 
 def to_app_config(cfg: Any = None) -> AppConfig:
@@ -151,7 +151,7 @@ def to_app_config(cfg: Any = None) -> AppConfig:
         except TorchcalliError:
             raise
         except Exception as exc:  # omegaconf's ValidationError / ConfigKeyError
-            raise TorchcalliError(f"bad config: {str(exc).splitlines()[0]}") from None
+            raise TorchcalliError(f"bad config: {first_line(exc)}") from None
     raise TorchcalliError(f"cfg must be an AppConfig, a dict or a DictConfig, got {type(cfg)}")
 
 

@@ -1,11 +1,18 @@
-"""Atomic output: a file is written whole or not at all."""
+"""Atomic output: a file is written whole or not at all, a run directory is marked until it is."""
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from torchcalli.errors import TorchcalliError, first_line
+from torchcalli.schedule import Schedule
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
@@ -84,10 +91,6 @@ def load_torch(path: str | os.PathLike, map_location="cpu"):
     advice for a failed safe load (load it unsafely) is wrong for a user's file and
     is not repeated.
     """
-    import torch
-
-    from torchcalli.errors import TorchcalliError
-
     path = Path(path)
     if not path.is_file():
         raise TorchcalliError(f"{path} does not exist")
@@ -98,5 +101,103 @@ def load_torch(path: str | os.PathLike, map_location="cpu"):
         if "Weights only load failed" in text or "weights_only" in text:
             why = "it holds objects other than tensors and plain containers, or is damaged"
         else:
-            why = text.strip().splitlines()[0] if text.strip() else type(exc).__name__
+            why = first_line(exc)
         raise TorchcalliError(f"{path} is not a readable torch file: {why}") from None
+
+
+#: The file that marks a run directory whose job has not finished; it holds the reason.
+INCOMPLETE = "INCOMPLETE"
+
+
+def mark_incomplete(run_dir: str | os.PathLike, reason: str) -> Path:
+    """Mark ``run_dir`` incomplete, with ``reason`` (one line) in its ``INCOMPLETE`` file."""
+    return atomic_write_text(Path(run_dir) / INCOMPLETE, " ".join(reason.split()) + "\n")
+
+
+def mark_complete(run_dir: str | os.PathLike) -> None:
+    """Remove the ``INCOMPLETE`` marker of ``run_dir`` (every output is whole)."""
+    (Path(run_dir) / INCOMPLETE).unlink(missing_ok=True)
+
+
+def check_complete(run_dir: str | os.PathLike) -> None:
+    """Refuse a run directory marked ``INCOMPLETE``, naming the reason it holds."""
+    marker = Path(run_dir) / INCOMPLETE
+    if marker.is_file():
+        reason = marker.read_text(encoding="utf-8", errors="replace").strip() or "no reason given"
+        raise TorchcalliError(
+            f"{run_dir} is an incomplete run ({reason}): run scripts/optimize.py again"
+        )
+
+
+# --------------------------------------------------------------------------- trajectory files
+
+
+def _strokes_from_json(path: Path) -> tuple[list[Tensor], Schedule | None]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise TorchcalliError(f"{path} is not valid JSON: {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("strokes"), list):
+        raise TorchcalliError(f'{path} must hold {{"strokes": [[[x, y, z], ...], ...]}} in mm')
+    if not data["strokes"]:
+        raise TorchcalliError(f"{path} holds no stroke: 'strokes' is empty")
+    strokes = []
+    for s, stroke in enumerate(data["strokes"]):
+        ok = isinstance(stroke, list) and all(
+            isinstance(p, list)
+            and len(p) == 3
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
+            for p in stroke
+        )
+        if not ok or not stroke:
+            raise TorchcalliError(f"{path}: stroke {s} must be a list of [x, y, z] points in mm")
+        strokes.append(torch.tensor(stroke, dtype=torch.float32))
+    schedule = Schedule.from_dict(data["schedule"]) if "schedule" in data else None
+    return strokes, schedule
+
+
+def _strokes_from_pt(path: Path):
+    data = load_torch(path)
+    schedule = None
+    if isinstance(data, dict):
+        if "trajectory" not in data:
+            raise TorchcalliError(f"{path} holds a dict without the key 'trajectory'")
+        metrics = data.get("metrics")
+        if isinstance(metrics, dict) and "schedule" in metrics:  # a Result file
+            schedule = Schedule.from_dict(metrics["schedule"])
+        data = data["trajectory"]
+    if isinstance(data, Tensor):
+        return data, schedule
+    if isinstance(data, (list, tuple)) and data:
+        for s, stroke in enumerate(data, 1):
+            if not isinstance(stroke, Tensor):
+                raise TorchcalliError(
+                    f"{path}: stroke {s} must be an (M, 3) tensor, got {type(stroke).__name__}"
+                )
+        return list(data), schedule
+    raise TorchcalliError(
+        f"{path} must hold a (S, M, 3) tensor, a list of (M_s, 3) tensors or a dict with "
+        f"'trajectory', got {type(data).__name__}"
+    )
+
+
+def load_trajectory(path: str | os.PathLike):
+    """Strokes from a .json or .pt file, and the file's writing schedule if it has one.
+
+    The JSON form is ``{"strokes": [[[x, y, z], ...], ...]}`` in mm (a run's
+    ``trajectory.json``); a .pt file holds a (S, M, 3) tensor, a list of (M_s, 3)
+    tensors or a dict with ``trajectory`` (a run's ``result.pt``). A file of a run
+    marked ``INCOMPLETE`` is refused.
+
+    Returns:
+        A (S, M, 3) tensor or a list of (M_s, 3) tensors, and a Schedule or None.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise TorchcalliError(f"trajectory file not found: {path}")
+    check_complete(path.parent)  # a run's result.pt or trajectory.json, left by a failed run
+    if path.suffix.lower() == ".json":
+        return _strokes_from_json(path)
+    if path.suffix.lower() == ".pt":
+        return _strokes_from_pt(path)
+    raise TorchcalliError(f"trajectory file must end in .json or .pt, got {path.name}")

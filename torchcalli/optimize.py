@@ -31,7 +31,7 @@ from torchcalli.canvas import Canvas
 from torchcalli.chars import Character, load_character
 from torchcalli.config import AppConfig, OptimizeConfig, resolve_device, to_app_config
 from torchcalli.errors import TorchcalliError
-from torchcalli.io import atomic_write, load_torch
+from torchcalli.io import atomic_write, check_complete, load_torch
 from torchcalli.render import SplatConfig
 from torchcalli.schedule import Schedule
 from torchcalli.simulate import render_jacobian, render_points, simulate, stroke_footprints
@@ -168,7 +168,8 @@ class Result:
 
     @classmethod
     def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> Result:
-        """Read a result written by :meth:`save`."""
+        """Read a result written by :meth:`save`; refused in a run marked ``INCOMPLETE``."""
+        check_complete(Path(path).parent)
         data = load_torch(path, map_location)
         if not isinstance(data, dict):
             raise TorchcalliError(f"{path} is not a torchcalli result (not a dict)")

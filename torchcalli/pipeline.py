@@ -12,8 +12,14 @@ import numpy as np
 from torch import Tensor
 
 from torchcalli.config import AppConfig, to_app_config
-from torchcalli.errors import TorchcalliError
-from torchcalli.io import atomic_write, atomic_write_text
+from torchcalli.errors import Interrupted, TorchcalliError, first_line
+from torchcalli.io import (
+    atomic_write,
+    atomic_write_text,
+    check_complete,
+    mark_complete,
+    mark_incomplete,
+)
 
 __all__ = [
     "run",
@@ -101,6 +107,7 @@ def load_run(run_dir: str | Path):
         raise TorchcalliError(
             f"run_dir {run_dir} is not a folder: pass the run directory of scripts/optimize.py"
         )
+    check_complete(run_dir)
     if not (run_dir / "result.pt").is_file():
         raise TorchcalliError(
             f"{run_dir} holds no result.pt: run python scripts/optimize.py first, or pass its "
@@ -112,7 +119,7 @@ def load_run(run_dir: str | Path):
         try:
             cfg = OmegaConf.load(saved)
         except Exception as exc:  # yaml's parser errors
-            raise TorchcalliError(f"cannot read {saved}: {str(exc).splitlines()[0]}") from None
+            raise TorchcalliError(f"cannot read {saved}: {first_line(exc)}") from None
         try:
             app = to_app_config(cfg)
         except TorchcalliError as exc:
@@ -158,51 +165,79 @@ def _summary_table(metrics: dict) -> str:
 def run(cfg, out_dir: Path) -> dict:
     """Run the main job for ``cfg.char`` and write its outputs into ``out_dir``.
 
+    The whole configuration is checked before any work (the character, the
+    canvases and, with ``robot.enabled``, the robot program of the initial
+    trajectory). From then until every output is whole, ``out_dir`` holds an
+    ``INCOMPLETE`` marker with the reason; a run that fails or is interrupted
+    (:class:`~torchcalli.errors.Interrupted`) keeps it, and readers refuse it.
+
     Args:
         cfg: an :class:`AppConfig` or the Hydra config of the same shape.
         out_dir: the run directory.
     Returns:
         The metrics written to ``metrics.json``.
     """
-    from torchcalli.optimize import render_result, setup
+    from torchcalli.chars import load_character
+    from torchcalli.optimize import initial_result, render_result, setup
 
     out_dir = Path(out_dir)
     try:
         app: AppConfig = to_app_config(cfg)
         su = setup(app)
-        from torchcalli.chars import load_character
-
         character = load_character(app.char, source=app.data.source)
+        initial = None
+        if app.robot.enabled:  # the workcell reaches the character's box before the solve
+            from torchcalli.robot import plan_character
+
+            initial = initial_result(character, su)
+            plan_character(list(initial.trajectory), app.robot, initial.schedule)
     except TorchcalliError:
         discard_run_dir(out_dir)
         raise
     from torch.utils.tensorboard import SummaryWriter
 
-    from torchcalli.optimize import initial_result, optimize_loaded
+    from torchcalli.optimize import optimize_loaded
 
-    writer = SummaryWriter(log_dir=str(out_dir / "tensorboard")) if app.tensorboard else None
+    phase = "the solve"
+    mark_incomplete(out_dir, f"the run of {app.char} has not finished")
     try:
-        if app.optimize.enabled:
-            result = optimize_loaded([character], su, writer)[0]
-        else:
-            result = initial_result(character, su)
-        images = render_result(result, character, su)
-        write_outputs(out_dir, result, images)
-        if writer is not None:
-            for name in ("initial", "optimized"):
-                writer.add_image(f"character/{name}", images[name][None], 0, dataformats="CHW")
-            writer.add_image("character/reference", images["reference"][None], 0, dataformats="CHW")
-    finally:
-        if writer is not None:
-            writer.close()
-    metrics = result.metrics
-    if app.robot.enabled:
-        from torchcalli.robot import write_robot_outputs
+        writer = SummaryWriter(log_dir=str(out_dir / "tensorboard")) if app.tensorboard else None
+        try:
+            if app.optimize.enabled:
+                result = optimize_loaded([character], su, writer)[0]
+            else:
+                result = initial if initial is not None else initial_result(character, su)
+            phase = "writing the outputs"
+            images = render_result(result, character, su)
+            write_outputs(out_dir, result, images)
+            if writer is not None:
+                for name in ("reference", "initial", "optimized"):
+                    writer.add_image(f"character/{name}", images[name][None], 0, dataformats="CHW")
+        finally:
+            if writer is not None:
+                writer.close()
+        metrics = result.metrics
+        if app.robot.enabled:
+            from torchcalli.robot import write_robot_outputs
 
-        metrics["robot"] = write_robot_outputs(
-            list(result.trajectory), app.robot, out_dir / "robot", result.schedule
-        )
-    write_metrics(out_dir, metrics)
+            phase = "the robot program"
+            try:
+                metrics["robot"] = write_robot_outputs(
+                    list(result.trajectory), app.robot, out_dir / "robot", result.schedule
+                )
+            except TorchcalliError as exc:  # the optimisation's outputs are whole: say so
+                write_metrics(out_dir, {**metrics, "robot": {"error": str(exc)}})
+                print(_summary_table(metrics), flush=True)
+                raise
+        phase = "writing the outputs"
+        write_metrics(out_dir, metrics)
+    except KeyboardInterrupt:
+        mark_incomplete(out_dir, f"interrupted by Ctrl-C during {phase}")
+        raise Interrupted(f"interrupted during {phase}: {out_dir} is marked INCOMPLETE") from None
+    except BaseException as exc:
+        mark_incomplete(out_dir, f"{phase} failed: {first_line(exc)}")
+        raise
+    mark_complete(out_dir)
     print(_summary_table(metrics), flush=True)
     print(f"outputs: {out_dir}", flush=True)
     return metrics

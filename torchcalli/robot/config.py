@@ -17,7 +17,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from torchcalli.errors import TorchcalliError
+from torchcalli.errors import TorchcalliError, first_line
 
 __all__ = [
     "PANDA_HOME_RAD",
@@ -171,5 +171,5 @@ def as_robot_config(cfg: RobotConfig | Mapping | None) -> RobotConfig:
         merged = OmegaConf.merge(OmegaConf.structured(RobotConfig), cfg)
         return OmegaConf.to_object(merged)
     except OmegaConfBaseException as exc:
-        msg = str(exc).splitlines()[0]
+        msg = first_line(exc)
         raise TorchcalliError(f"bad robot config: {msg}") from None

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torchcalli.errors import TorchcalliError
+from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.robot.program import APPROACH, DIP, LIFT, WRITE, paper_pose
 from torchcalli.twin import arm, bristles, calibration, ink, marks, paper, scan
 from torchcalli.twin.raster import Raster, StrokePath
@@ -78,7 +78,7 @@ def as_twin_config(cfg: Any = None) -> TwinConfig:
     try:
         return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TwinConfig), cfg))
     except OmegaConfBaseException as exc:
-        raise TorchcalliError(f"bad twin config: {str(exc).splitlines()[0]}") from None
+        raise TorchcalliError(f"bad twin config: {first_line(exc)}") from None
 
 
 @dataclass(frozen=True, eq=False)

@@ -29,7 +29,7 @@ from typing import ClassVar
 import torch
 from torch import Tensor
 
-from torchcalli.errors import TorchcalliError
+from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.footprint import Footprint
 
 __all__ = [
@@ -206,7 +206,7 @@ def load_effects(path: str | Path) -> list[tuple[Effect, Tensor]]:
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise TorchcalliError(f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+        raise TorchcalliError(f"{path} is not valid YAML: {first_line(exc)}") from None
     if not isinstance(data, dict) or "effects" not in data:
         raise TorchcalliError(f"{path} must hold 'effects: [{{name: ..., params: {{...}}}}]'")
     return fitted_effects(data["effects"] or [])
