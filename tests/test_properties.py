@@ -33,6 +33,17 @@ settings.register_profile(
 )
 settings.load_profile("torchcalli")
 
+
+def or_refused(fn, *args):
+    """``fn(*args)``, or None where it refuses with a one-line :class:`TorchcalliError`
+    (any other exception fails the test)."""
+    try:
+        return fn(*args)
+    except TorchcalliError as exc:
+        assert "\n" not in str(exc)
+        return None
+
+
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner),
@@ -51,24 +62,14 @@ def test_name_forms_agree(code):
     """The character itself, U+XXXX and bare hex name the same character, or are all
     refused (a control or unassigned character)."""
     forms = [chr(code), f"U+{code:04X}", f"{code:04x}", f" 0x{code:04x} "]
-    got = []
-    for form in forms:
-        try:
-            got.append(parse_name(form))
-        except TorchcalliError as exc:
-            assert "\n" not in str(exc)
-            got.append(None)
+    got = [or_refused(parse_name, form) for form in forms]
     assert got == [chr(code)] * 4 if chr(code).isprintable() and chr(code).strip() else [None] * 4
 
 
 @given(st.text(max_size=10) | st.integers() | st.none() | st.floats())
 def test_any_name_is_one_character_or_a_user_error(name):
-    try:
-        got = parse_name(name)
-    except TorchcalliError as exc:
-        assert "\n" not in str(exc)
-    else:
-        assert isinstance(got, str) and len(got) == 1 and got.isprintable()
+    got = or_refused(parse_name, name)
+    assert got is None or (isinstance(got, str) and len(got) == 1 and got.isprintable())
 
 
 # --------------------------------------------------------------------------- SVG, JSON
@@ -98,11 +99,8 @@ any_svg = mostly(svg_paths(in_box), svg_paths() | st.text(alphabet="MLQCZHAmlz01
 
 @given(any_svg)
 def test_svg_path_is_finite_polygons_or_a_user_error(path):
-    try:
-        polygons = parse_svg_path(path)
-    except TorchcalliError as exc:
-        assert "\n" not in str(exc)
-    else:
+    polygons = or_refused(parse_svg_path, path)
+    if polygons is not None:
         assert polygons
         for poly in polygons:
             assert poly.ndim == 2 and poly.shape[1] == 2 and len(poly) >= 2
@@ -123,11 +121,8 @@ def records(draw):
 
 @given(records() | json_values)
 def test_character_record_is_a_character_or_a_user_error(data):
-    try:
-        character = _character_from_json("思", data, "test")
-    except TorchcalliError as exc:
-        assert "\n" not in str(exc)
-    else:
+    character = or_refused(_character_from_json, "思", data, "test")
+    if character is not None:
         assert len(character.strokes) == len(data["strokes"]) >= 1
         for stroke in character.strokes:
             assert np.isfinite(stroke.median).all() and len(stroke.median) >= 2
@@ -168,11 +163,9 @@ points = mostly(
 def test_trajectory_json_is_strokes_or_a_user_error(tmp_path_factory, doc):
     path = tmp_path_factory.mktemp("traj") / "t.json"
     path.write_text(json.dumps(doc), encoding="utf-8")
-    try:
-        strokes, schedule = load_trajectory(path)
-    except TorchcalliError as exc:
-        assert "\n" not in str(exc)
-    else:
+    loaded = or_refused(load_trajectory, path)
+    if loaded is not None:
+        strokes, schedule = loaded
         assert strokes and all(s.ndim == 2 and s.shape[1] == 3 for s in strokes)
         assert schedule is None
 
@@ -205,11 +198,9 @@ pt_contents = st.recursive(
 def test_trajectory_pt_is_tensors_or_a_user_error(tmp_path_factory, data):
     path = tmp_path_factory.mktemp("traj") / "t.pt"
     torch.save(data, path)
-    try:
-        strokes, _ = load_trajectory(path)
-    except TorchcalliError as exc:
-        assert "\n" not in str(exc)
-    else:
+    loaded = or_refused(load_trajectory, path)
+    if loaded is not None:
+        strokes = loaded[0]
         assert isinstance(strokes, torch.Tensor) or all(
             isinstance(s, torch.Tensor) for s in strokes
         )
@@ -220,12 +211,8 @@ def test_simulate_takes_what_the_loader_gives_or_refuses_it(tmp_path_factory, da
     """What ``scripts/simulate.py`` reads goes to ``simulate``: ink or a user error."""
     path = tmp_path_factory.mktemp("traj") / "t.pt"
     torch.save(data, path)
-    try:
-        strokes, _ = load_trajectory(path)
-        ink = tc.simulate(strokes)
-    except TorchcalliError as exc:
-        assert "\n" not in str(exc)
-    else:
+    ink = or_refused(lambda: tc.simulate(load_trajectory(path)[0]))
+    if ink is not None:
         assert torch.isfinite(ink).all() and ink.min() >= 0 and ink.max() <= 1
 
 
@@ -248,17 +235,12 @@ table_lines = st.lists(
 def test_measurement_table_is_rows_or_a_user_error(tmp_path_factory, lines):
     path = tmp_path_factory.mktemp("cal") / "table.txt"
     path.write_text("\n".join(lines), encoding="utf-8")
-    try:
-        table = load_measurements(path)
-    except TorchcalliError as exc:
-        assert "\n" not in str(exc)
+    table = or_refused(load_measurements, path)
+    if table is None:
         return
     assert table.ndim == 2 and table.shape[1] == 4 and np.isfinite(table).all()
-    try:
-        cal = fit_brush(table)
-    except TorchcalliError as exc:
-        assert "\n" not in str(exc)
-    else:
+    cal = or_refused(fit_brush, table)
+    if cal is not None:
         assert cal.width[0] > 0 and all(math.isfinite(c) for c in (*cal.width, *cal.drag))
 
 
@@ -298,10 +280,9 @@ def test_simulate_over_finite_inputs_is_ink_in_0_1(kind, strokes):
     """Any finite trajectory (off the page, above it, pressed too deep): no NaN, ink in
     [0, 1] and a finite gradient."""
     traj = [torch.tensor(s, dtype=torch.float64, requires_grad=True) for s in strokes]
-    try:
-        ink = tc.simulate(traj, brush={"kind": kind})
-    except TorchcalliError as exc:  # a stroke of one sample
-        assert "\n" not in str(exc) and any(len(s) < 2 for s in strokes)
+    ink = or_refused(tc.simulate, traj, {"kind": kind})
+    if ink is None:  # a stroke of one sample
+        assert any(len(s) < 2 for s in strokes)
         return
     assert torch.isfinite(ink).all() and ink.min() >= 0 and ink.max() <= 1
     ink.sum().backward()
