@@ -114,6 +114,13 @@ def test_bleeding_paper_is_paper_bleed(run):
     assert d.report["chosen"]["params"]["paper_bleed"]["sigma_mm"] > 0.2
 
 
+def test_a_faint_bleed_is_not_taken_for_the_scans_noise(run):
+    """A bleed the scan shows at IoU 0.98 (noise alone: 0.99 and above) is found."""
+    d = diagnosed(run, twin(paper={"wicking_mm_per_sqrt_s": 1.6, "carried": 0.66}))
+    assert 0.97 < d.report["gap"]["iou"] < 0.985
+    assert d.report["verdict"]["primary"] == "paper_bleed"
+
+
 def test_misregistered_scan_is_registration_with_the_set_transform(run):
     world = twin(scan={"shift_mm": [1.5, -1.0], "rotation_deg": 1.5, "scale": 1.01})
     d = diagnosed(run, world)

@@ -57,7 +57,10 @@ class DiagnoseConfig:
         max_effects: at most this many effects in a verdict.
         none_iou: the gap is within the scan's noise (and the rasterisers' few
             tenths of a pixel) when the registered scan and the simulation overlap at
-            least this well (IoU, ink > 0.5): the verdict is ``none``.
+            least this well (IoU, ink > 0.5): the verdict is ``none``. The twin's
+            writing without an effect, through a noisy scan, overlaps 0.992-0.994 (the
+            50 embedded characters, and the validation's seeds 2 and 3); the faintest
+            paper bleed of those seeds 0.971-0.979.
         prior: weight of the weak prior (theta - identity) / scale of each parameter.
         candidates: the catalog effects tried (empty: all).
         max_iters: LM iterations per round.
@@ -70,7 +73,7 @@ class DiagnoseConfig:
     min_gain: float = 0.25
     param_penalty: float = 0.05
     max_effects: int = 3
-    none_iou: float = 0.97
+    none_iou: float = 0.985
     prior: float = 1.0
     candidates: list[str] = field(default_factory=list)
     max_iters: int = 15
