@@ -5,6 +5,7 @@ from __future__ import annotations
 import atexit
 import math
 import os
+import secrets
 import shutil
 import subprocess
 import sys
@@ -19,6 +20,10 @@ import torch
 # cache of its own. Set before torchcalli is imported.
 os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="torchcalli-tests-cache-")
 atexit.register(shutil.rmtree, os.environ["XDG_CACHE_HOME"], ignore_errors=True)
+# Ray keeps its token in ~/.ray unless given one: the tests' local Rays use their own
+_RAY_TOKEN = Path(os.environ["XDG_CACHE_HOME"]) / "ray_auth_token"
+_RAY_TOKEN.write_text(secrets.token_hex(32))
+os.environ["RAY_AUTH_TOKEN_PATH"] = str(_RAY_TOKEN)
 
 from torchcalli.config import register_configs  # noqa: E402
 
