@@ -15,12 +15,23 @@ characters are not redone. Every key of ``conf/config.yaml`` applies
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
 from torchcalli.data.build import DatasetJobConfig
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
+# the main job's keys that mean nothing here (the schema inherits them): refused, not ignored
+for arg in sys.argv[1:]:
+    key = arg.lstrip("+").split("=", 1)[0]
+    if key in ("char", "tensorboard") or key.split(".")[0] in ("robot", "sim2real"):
+        hint = " (the characters are chars=...)" if key == "char" else ""
+        print(
+            f"error: {key} is a setting of scripts/optimize.py, not of this job{hint}",
+            file=sys.stderr,
+        )
+        sys.exit(2)
 prepare_argv(("out", "chars", "data.source"), conf_dir=CONF, schema=DatasetJobConfig)
 quiet_hydra()  # this job writes only into out: no Hydra run folder, no log file
 

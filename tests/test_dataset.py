@@ -147,6 +147,7 @@ def test_chars_forms(tmp_path, monkeypatch):
         (["chars=一", "ray.address=127.0.0.1:1"], "does not answer"),
         (["chars=/nonexistent/chars.txt"], "does not exist"),
         (["chars=一", "batch_size=0"], "batch_size and shard_size must be >= 1"),
+        (["char=思"], "char is a setting of scripts/optimize.py, not of this job (the characters"),
     ],
 )
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, needle):
