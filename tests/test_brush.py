@@ -421,3 +421,44 @@ def test_cuda_matches_cpu():
     assert torch.allclose(gpu.cpu(), cpu, atol=1e-9, rtol=0)
     jac = torch.func.jacfwd(lambda x: f(gpu_batch, x))(nodes.cuda())
     assert torch.allclose(jac.cpu(), torch.func.jacfwd(lambda x: f(batch, x))(nodes), atol=1e-8)
+
+
+def test_a_new_brush_is_one_registration(monkeypatch):
+    """A third brush: its config, its class and register_brush; nothing else changes."""
+    from dataclasses import dataclass
+
+    from hydra.core.config_store import ConfigStore
+
+    import torchcalli as tc
+    from torchcalli.brush import BRUSHES, register_brush
+    from torchcalli.config import register_configs, to_app_config
+
+    @dataclass
+    class FatConfig:
+        kind: str = "fat"
+        radius_mm: float = 3.0
+
+        def check(self) -> None:
+            if self.radius_mm <= 0:
+                raise TorchcalliError("fat brush radius_mm must be > 0")
+
+    class FatBrush(SimpleBrush):  # a disc of fixed radius wherever the brush presses
+        kind = "fat"
+
+        def __init__(self, config: FatConfig) -> None:
+            config.check()
+            super().__init__(SimpleBrushConfig(radius_slope=0.0, radius_intercept=config.radius_mm))
+
+    monkeypatch.setitem(BRUSHES, "fat", BRUSHES.get("fat"))  # undone after the test
+    register_brush("fat", FatConfig, FatBrush)
+    assert isinstance(build_brush({"kind": "fat", "radius_mm": 2.0}), FatBrush)
+    assert isinstance(to_app_config({"brush": {"kind": "fat"}}).brush, FatConfig)
+    register_configs()
+    assert ConfigStore.instance().repo["brush"]["fat_schema.yaml"].node.radius_mm == 3.0
+    t = torch.linspace(0, 1, 20, dtype=torch.float64)
+    stroke = torch.stack((30 + 40 * t, 60 + 0 * t, 2 + 0 * t), 1)
+    fat = tc.simulate([stroke], FatConfig(radius_mm=4.0)).sum()
+    thin = tc.simulate([stroke], FatConfig(radius_mm=1.0)).sum()
+    assert fat > 2 * thin > 0
+    with pytest.raises(TorchcalliError, match="use brush=dynamic or brush=fat or brush=simple"):
+        to_app_config({"brush": {"kind": "round"}})

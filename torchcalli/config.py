@@ -13,7 +13,7 @@ from typing import Any
 import torch
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from torchcalli.brush.config import DynamicBrushConfig, SimpleBrushConfig
+from torchcalli.brush import BRUSHES, DynamicBrushConfig
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.lm import LMConfig
@@ -33,7 +33,6 @@ __all__ = [
     "register_configs",
 ]
 
-BRUSHES = {"simple": SimpleBrushConfig, "dynamic": DynamicBrushConfig}
 
 #: LM settings of the main job: float32 pixel costs settle well before LMConfig's
 #: generic 1e-8 tolerances, and 40 iterations keep optimize.py char=思 near 20 s.
@@ -117,10 +116,11 @@ class AppConfig:
         self.brush = _brush_config(self.brush)
 
 
-def _brush_config(brush: Any) -> SimpleBrushConfig | DynamicBrushConfig:
+def _brush_config(brush: Any):
+    """A registered brush config dataclass from itself, a kind, a mapping or None (dynamic)."""
     if brush is None or brush is MISSING or brush == MISSING:
         return DynamicBrushConfig()
-    if isinstance(brush, (SimpleBrushConfig, DynamicBrushConfig)):
+    if isinstance(brush, tuple(config for config, _ in BRUSHES.values())):
         return brush
     if isinstance(brush, DictConfig):
         brush = OmegaConf.to_container(brush, resolve=True)
@@ -128,8 +128,9 @@ def _brush_config(brush: Any) -> SimpleBrushConfig | DynamicBrushConfig:
         brush = {"kind": brush}
     if not isinstance(brush, dict) or brush.get("kind") not in BRUSHES:
         kind = brush.get("kind") if isinstance(brush, dict) else brush
-        raise TorchcalliError(f"unknown brush {kind!r}: use brush=dynamic or brush=simple")
-    schema = OmegaConf.structured(BRUSHES[brush["kind"]])
+        use = " or ".join(f"brush={k}" for k in sorted(BRUSHES))
+        raise TorchcalliError(f"unknown brush {kind!r}: use {use}")
+    schema = OmegaConf.structured(BRUSHES[brush["kind"]][0])
     try:
         return OmegaConf.to_object(OmegaConf.merge(schema, brush))
     except Exception as exc:  # omegaconf's ValidationError / ConfigKeyError
@@ -184,8 +185,8 @@ def register_configs() -> None:
 
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=AppConfig)
-    cs.store(group="brush", name="simple_schema", node=SimpleBrushConfig)
-    cs.store(group="brush", name="dynamic_schema", node=DynamicBrushConfig)
+    for kind, (config, _) in BRUSHES.items():
+        cs.store(group="brush", name=f"{kind}_schema", node=config)
     cs.store(group="robot", name="panda_schema", node=RobotConfig)
     from torchcalli.twin import TwinConfig  # the twin's effects pull in pybullet: load late
 

@@ -1,16 +1,19 @@
 """Virtual brushes: commanded handle positions -> brush states -> one mark per sample.
 
-``build_brush(cfg)`` makes the brush a config describes; both brushes offer
-``footprints(points, init_state=None) -> (Footprint, states)`` and
-``initial_state(points)``.
+``build_brush(cfg)`` makes the brush a config describes. Every brush follows
+:class:`Brush`. A new brush is one module: its config dataclass (with ``kind``
+and ``check()``), its brush class, and ``register_brush(kind, Config, Brush)``
+at import; ``conf/brush/<kind>.yaml`` (``defaults: [<kind>_schema]``) makes it
+a Hydra option.
 """
 
 from __future__ import annotations
 
 from dataclasses import fields
-from typing import Any
+from typing import Any, Protocol
 
 from omegaconf import DictConfig, OmegaConf
+from torch import Tensor
 
 from torchcalli.brush.calibration import Calibration, fit_brush, load_measurements
 from torchcalli.brush.config import M_TO_MM, DynamicBrushConfig, SimpleBrushConfig
@@ -19,6 +22,8 @@ from torchcalli.brush.simple import STATE_SIZE, SimpleBrush
 from torchcalli.errors import TorchcalliError
 
 __all__ = [
+    "BRUSHES",
+    "Brush",
     "Calibration",
     "M_TO_MM",
     "STATE_SIZE",
@@ -28,11 +33,35 @@ __all__ = [
     "SimpleBrushConfig",
     "build_brush",
     "fit_brush",
+    "register_brush",
     "load_measurements",
     "teardrop_footprint",
 ]
 
-_KINDS = {"simple": (SimpleBrushConfig, SimpleBrush), "dynamic": (DynamicBrushConfig, DynamicBrush)}
+
+class Brush(Protocol):
+    """What the simulator, the objective and its fast Jacobian need of a brush."""
+
+    kind: str
+
+    def initial_state(self, points: Tensor) -> Tensor:
+        """(N, 7) state of a freshly dipped brush at the first of (N, M, 3) points."""
+
+    def footprints(self, points: Tensor, init_state: Tensor | None = None):
+        """(N, M, 3) mm commanded points -> (Footprint of M marks, (N, M, 7) states)."""
+
+
+#: kind -> (config dataclass, brush class): the one registry of brushes.
+BRUSHES: dict[str, tuple[type, type]] = {}
+
+
+def register_brush(kind: str, config: type, brush: type) -> None:
+    """Make ``kind`` a brush: ``build_brush``, the configs and Hydra's ``brush=`` know it."""
+    BRUSHES[kind] = (config, brush)
+
+
+register_brush("simple", SimpleBrushConfig, SimpleBrush)
+register_brush("dynamic", DynamicBrushConfig, DynamicBrush)
 
 
 def _as_dict(cfg: Any) -> dict:
@@ -40,31 +69,30 @@ def _as_dict(cfg: Any) -> dict:
         return dict(OmegaConf.to_container(cfg, resolve=True))
     if isinstance(cfg, dict):
         return dict(cfg)
+    names = ", ".join(config.__name__ for config, _ in BRUSHES.values())
     raise TorchcalliError(
-        f"brush config must be a SimpleBrushConfig, DynamicBrushConfig or a mapping "
-        f"with 'kind', got {type(cfg).__name__}"
+        f"brush config must be a {names} or a mapping with 'kind', got {type(cfg).__name__}"
     )
 
 
-def build_brush(cfg: Any) -> SimpleBrush | DynamicBrush:
+def build_brush(cfg: Any) -> Brush:
     """The brush a config describes.
 
     Args:
-        cfg: a SimpleBrushConfig or DynamicBrushConfig, or an OmegaConf DictConfig
-            or dict with ``kind`` ("simple" or "dynamic") and that dataclass's keys
-            (keys starting with "_", such as Hydra's ``_target_``, are ignored).
+        cfg: a registered config dataclass (SimpleBrushConfig, DynamicBrushConfig),
+            or an OmegaConf DictConfig or dict with ``kind`` and that dataclass's
+            keys (keys starting with "_", such as Hydra's ``_target_``, are ignored).
     Returns:
-        SimpleBrush or DynamicBrush.
+        The brush of that kind.
     """
-    if isinstance(cfg, SimpleBrushConfig):
-        return SimpleBrush(cfg)
-    if isinstance(cfg, DynamicBrushConfig):
-        return DynamicBrush(cfg)
+    for config, brush in BRUSHES.values():
+        if isinstance(cfg, config):
+            return brush(cfg)
     values = {k: v for k, v in _as_dict(cfg).items() if not str(k).startswith("_")}
     kind = values.get("kind")
-    if kind not in _KINDS:
-        raise TorchcalliError(f"unknown brush kind {kind!r}: use one of {sorted(_KINDS)}")
-    schema, brush = _KINDS[kind]
+    if kind not in BRUSHES:
+        raise TorchcalliError(f"unknown brush kind {kind!r}: use one of {sorted(BRUSHES)}")
+    schema, brush = BRUSHES[kind]
     known = {f.name for f in fields(schema)}
     unknown = sorted(set(values) - known)
     if unknown:
