@@ -26,7 +26,7 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write_text
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="calibrate")
+@hydra.main(version_base="1.3", config_path="../conf", config_name="calibrate")
 @user_errors
 def main(cfg: DictConfig) -> None:
     try:

@@ -26,7 +26,7 @@ from torchcalli.config import register_configs
 register_configs()
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="config")
+@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 @user_errors
 def main(cfg: DictConfig) -> None:
     from torchcalli.pipeline import run

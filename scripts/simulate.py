@@ -67,7 +67,7 @@ def _png(ink: torch.Tensor) -> bytes:
     return buf.tobytes()
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="simulate")
+@hydra.main(version_base="1.3", config_path="../conf", config_name="simulate")
 @user_errors
 def main(cfg: DictConfig) -> None:
     for key in ("trajectory", "out"):

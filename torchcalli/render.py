@@ -78,6 +78,7 @@ __all__ = [
     "Splats",
     "SplatWindows",
     "footprint_splats",
+    "unchecked_splats",
     "splat_windows",
     "splats_per_mark",
     "window_density",
@@ -209,7 +210,7 @@ def _check_footprint(fp: Footprint) -> None:
             raise TorchcalliError(f"footprint.{name} contains NaN or Inf")
 
 
-def _splats(fp: Footprint, cfg: SplatConfig) -> Splats:
+def unchecked_splats(fp: Footprint, cfg: SplatConfig) -> Splats:
     """The splat layout of the module docstring, check-free (works under torch.func)."""
     c, b2 = float(cfg.sharpness), float(cfg.blur_mm) ** 2
     B, M = fp.width.shape
@@ -254,7 +255,7 @@ def footprint_splats(fp: Footprint, cfg: SplatConfig | None = None) -> Splats:
         ``cfg.teardrop_splats`` (teardrop); splat ``i * K + k`` belongs to mark i.
     """
     _check_footprint(fp)
-    return _splats(fp, as_splat_config(cfg))
+    return unchecked_splats(fp, as_splat_config(cfg))
 
 
 def _check_splats(splats: Splats) -> None:
@@ -649,4 +650,4 @@ def render_footprint(fp: Footprint, canvas: Canvas, cfg: SplatConfig | None = No
     if not isinstance(canvas, Canvas):
         raise TorchcalliError(f"canvas must be a Canvas, got {type(canvas).__name__}")
     cfg = as_splat_config(cfg)
-    return _rasterize(_splats(fp, cfg), canvas, cfg)
+    return _rasterize(unchecked_splats(fp, cfg), canvas, cfg)

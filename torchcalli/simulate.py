@@ -42,12 +42,12 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import Footprint
 from torchcalli.render import (
     SplatConfig,
-    _splats,
     as_splat_config,
     params_splats,
     rasterize_jacobian,
     render_footprint,
     splat_params,
+    unchecked_splats,
 )
 from torchcalli.schedule import Schedule
 from torchcalli.traj import OrderBatch
@@ -326,7 +326,7 @@ def render_jacobian(
 
     def params(x: Tensor) -> Tensor:  # (B, 3, N+1) -> (B, G, 7) splat parameters
         fp, _ = brush.footprints(torch.einsum("bmk,bck->bmc", matrix, x), init_state)
-        return splat_params(_splats(fp, cfg))
+        return splat_params(unchecked_splats(fp, cfg))
 
     eye = torch.eye(cols, dtype=nodes.dtype, device=nodes.device).reshape(cols, 1, 3, n1)
     with torch.no_grad():

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 from torchcalli.errors import TorchcalliError
 
-__all__ = ["SimpleBrushConfig", "DynamicBrushConfig", "M_TO_MM"]
+__all__ = ["SimpleBrushConfig", "DynamicBrushConfig", "M_TO_MM", "polynomial_coeffs"]
 
 #: Metres to millimetres: the paper's fits take and give metres.
 M_TO_MM = 1000.0
@@ -46,7 +46,8 @@ def _positive(name: str, value: object) -> float:
     return v
 
 
-def _polynomial(name: str, coeffs: object) -> tuple[float, ...]:
+def polynomial_coeffs(name: str, coeffs: object) -> tuple[float, ...]:
+    """Finite polynomial coefficients (highest power first) as floats, or a user error."""
     if isinstance(coeffs, (str, bytes)) or not hasattr(coeffs, "__iter__"):
         raise TorchcalliError(
             f"brush {name} must be a list of polynomial coefficients, got {coeffs!r}"
@@ -125,9 +126,9 @@ class DynamicBrushConfig:
         """Raise :class:`TorchcalliError` for an impossible setting."""
         if self.kind != "dynamic":
             raise TorchcalliError(f"DynamicBrushConfig kind must be 'dynamic', got {self.kind!r}")
-        _polynomial("width", self.width)
-        _polynomial("drag", self.drag)
-        _polynomial("offset", self.offset)
+        polynomial_coeffs("width", self.width)
+        polynomial_coeffs("drag", self.drag)
+        polynomial_coeffs("offset", self.offset)
         _non_negative("offset_scale", self.offset_scale)
         _positive("offset_z_max", self.offset_z_max)
         for name in ("inertia_width", "inertia_drag"):

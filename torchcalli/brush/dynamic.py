@@ -35,7 +35,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchcalli.brush.config import DynamicBrushConfig, _polynomial
+from torchcalli.brush.config import DynamicBrushConfig, polynomial_coeffs
 from torchcalli.brush.simple import STATE_SIZE, check_init_state, check_points, dipped_state
 from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import TEARDROP, Footprint
@@ -93,9 +93,9 @@ class DynamicBrush:
     def __init__(self, config: DynamicBrushConfig | None = None) -> None:
         config = DynamicBrushConfig() if config is None else config
         config.check()
-        self.width_coeffs = _polynomial("width", config.width)
-        self.drag_coeffs = _polynomial("drag", config.drag)
-        self.offset_coeffs = _polynomial("offset", config.offset)
+        self.width_coeffs = polynomial_coeffs("width", config.width)
+        self.drag_coeffs = polynomial_coeffs("drag", config.drag)
+        self.offset_coeffs = polynomial_coeffs("offset", config.offset)
         self.offset_scale = float(config.offset_scale)
         self.offset_z_max = float(config.offset_z_max)
         self.inertia_width = float(config.inertia_width)
