@@ -13,7 +13,7 @@ from typing import Any
 import torch
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from torchcalli.brush import BRUSHES, DynamicBrushConfig
+from torchcalli.brush import BRUSHES, DynamicBrushConfig, SimpleBrushConfig
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.lm import LMConfig
@@ -28,6 +28,8 @@ __all__ = [
     "OptimizeConfig",
     "Sim2RealConfig",
     "AppConfig",
+    "SimpleBrushConfig",
+    "DynamicBrushConfig",
     "to_app_config",
     "resolve_device",
     "register_configs",
