@@ -95,6 +95,8 @@ def test_loader_returns_what_was_optimised(whole):
         assert torch.equal(item["trajectory"], r.trajectory)
         assert torch.equal(item["nodes"][..., : r.nodes.shape[-1]], r.nodes)
         assert torch.equal(item["masks"], (r.reference.clamp(0, 1) * 255).round() / 255)
+        assert item["metrics"]["iou"] == r.metrics["iou"]  # what optimize_character gives
+        assert item["metrics"]["strokes"] == r.metrics["strokes"]
         for s, n in enumerate(r.orders.tolist()):
             assert item["node_mask"][s].sum() == n + 1
     batch = next(iter(DataLoader(ds, batch_size=len(CHARS), collate_fn=collate)))

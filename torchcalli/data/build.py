@@ -11,7 +11,8 @@ the others batch for batch, so its numbers are those of an uninterrupted run.
 Per character a shard holds (keys ``U+XXXX/<name>``, safetensors):
 ``orders`` (S,) int64, ``nodes`` (S, 3, 9) padded CGL node values in mm,
 ``trajectory`` (S, M, 3) mm, and the stroke images on the optimisation canvas,
-``reference`` and ``optimized`` (S, H, W), as uint8 (255 is full ink).
+``reference`` and ``optimized`` (S, H, W), as uint8 (255 is full ink); the
+header's metadata holds its metrics (``Result.metrics``) as JSON under ``U+XXXX``.
 """
 
 from __future__ import annotations
@@ -184,13 +185,14 @@ def optimise_batch(chars: list[str], app: AppConfig) -> list[dict]:
                 _key(r.char, "reference"): _as_uint8(r.reference),
                 _key(r.char, "optimized"): _as_uint8(r.optimized),
             },
+            "metrics": json.dumps(r.metrics, ensure_ascii=False),
         }
     return [rows[c] for c in chars]
 
 
 def _failed(char: str, reason: str) -> dict:
     row = {"char": char, "codepoint": f"U+{ord(char):04X}", "status": "failed", "reason": reason}
-    return {"row": row, "tensors": {}}
+    return {"row": row, "tensors": {}, "metrics": None}
 
 
 # --------------------------------------------------------------------------- the job
@@ -368,8 +370,10 @@ def _write_shard(out: Path, k: int, items: list[dict], rows: list[dict]) -> list
 
     name = SHARD.format(k)
     tensors = {key: t.contiguous() for item in items for key, t in item["tensors"].items()}
+    # each character's metrics (what optimize_character gives) as JSON in the header
+    meta = {i["row"]["codepoint"]: i["metrics"] for i in items if i["metrics"] is not None}
     if tensors:
-        atomic_write(out / name, lambda p: save_file(tensors, str(p)))
+        atomic_write(out / name, lambda p: save_file(tensors, str(p), metadata=meta))
     new = [{**i["row"], "shard": name if i["tensors"] else None, "part": k} for i in items]
     rows = sorted([*rows, *new], key=lambda r: r["part"])
     text = "".join(json.dumps(r, ensure_ascii=False) + "\n" for r in rows)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -36,7 +37,8 @@ class TrajectoryDataset(Dataset):
         reference ink; ``masks`` (S, H, W) float32, each stroke's reference;
         ``optimized`` (S, H, W) float32, what the optimised brush paints;
         ``nodes`` (S, 3, 9) mm with ``node_mask`` (S, 9) bool (order N: N + 1
-        nodes); ``orders`` (S,) int64; ``trajectory`` (S, M, 3) mm.
+        nodes); ``orders`` (S,) int64; ``trajectory`` (S, M, 3) mm; ``metrics``
+        (dict), the character's ``Result.metrics``.
         Images are stored as uint8, so they come back in steps of 1/255.
     """
 
@@ -93,6 +95,7 @@ class TrajectoryDataset(Dataset):
             "node_mask": node_mask,
             "orders": orders,
             "trajectory": get("trajectory"),
+            "metrics": json.loads(self._open[row["shard"]].metadata()[row["codepoint"]]),
         }
 
     def __getstate__(self) -> dict:  # DataLoader workers open their own handles
@@ -103,8 +106,8 @@ def collate(items: list[dict]) -> dict:
     """Batch items with different stroke counts: strokes padded with zeros to the most.
 
     Returns:
-        ``chars`` (list of B), ``glyph`` (B, H, W), ``stroke_mask`` (B, S) bool, and
-        ``masks``, ``optimized`` (B, S, H, W), ``nodes`` (B, S, 3, 9),
+        ``chars`` and ``metrics`` (lists of B), ``glyph`` (B, H, W), ``stroke_mask``
+        (B, S) bool, and ``masks``, ``optimized`` (B, S, H, W), ``nodes`` (B, S, 3, 9),
         ``node_mask`` (B, S, 9), ``orders`` (B, S), ``trajectory`` (B, S, M, 3).
     """
     s = max(item["orders"].shape[0] for item in items)
@@ -123,4 +126,5 @@ def collate(items: list[dict]) -> dict:
         [torch.arange(s) < item["orders"].shape[0] for item in items]
     )
     batch["chars"] = [item["char"] for item in items]
+    batch["metrics"] = [item["metrics"] for item in items]
     return batch
