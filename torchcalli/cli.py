@@ -18,7 +18,7 @@ from torchcalli.errors import TorchcalliError, first_line
 T = TypeVar("T")
 
 _QUOTED = re.compile(r"""^(['"]).*\1$""", re.S)
-_SWEEP = re.compile(r"^\w+\(.*\)$", re.S)
+#: A sweep or other function call in an override value: ``choice(a,b)``, ``range(1,3)``.
 _CALL = re.compile(r"^(\w+)\((.*)\)$", re.S)
 
 
@@ -100,7 +100,7 @@ def check_group_choices(argv: Sequence[str], conf_dir: str | Path) -> None:
         if not m or not (conf / m.group(1)).is_dir():
             continue
         group, value = m.group(1), m.group(2)
-        if _SWEEP.match(value):
+        if _CALL.match(value):
             continue
         have = sorted(p.stem for p in (conf / group).glob("*.yaml"))
         for option in (v.strip("'\"") for v in value.split(",")):
