@@ -24,7 +24,9 @@ from __future__ import annotations
 import argparse
 import resource
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
 from torch.func import jacfwd, vmap
@@ -32,9 +34,12 @@ from torch.func import jacfwd, vmap
 from torchcalli.brush import DynamicBrushConfig, build_brush
 from torchcalli.canvas import Canvas
 from torchcalli.chars import load_character
-from torchcalli.render import SplatConfig, footprint_splats, rasterize_dense
+from torchcalli.render import SplatConfig, footprint_splats
 from torchcalli.simulate import render_jacobian, render_points
 from torchcalli.traj import MAX_ORDER, MIN_ORDER, OrderBatch, nodes_from_median
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root
+from tests.reference import rasterize_dense  # noqa: E402  the dense baseline, beside the tests
 
 ORDERS = list(range(MIN_ORDER, MAX_ORDER + 1))
 

@@ -1,12 +1,11 @@
 # python scripts/calibrate.py measurements=FILE [out=conf/brush/calibrated.yaml]
+# Every key, its default and its unit is in the schema, torchcalli.config.CalibrateConfig.
 # Relative paths are taken from the directory the command runs in.
 defaults:
+  - calibrate_schema
   - _self_
   - override hydra/job_logging: stdout
   - override hydra/hydra_logging: disabled
-
-measurements: ???  # table: z (m), width, drag, offset (mm); '#' lines skipped
-out: conf/brush/calibrated.yaml  # brush config written for brush=calibrated
 
 hydra:
   output_subdir: null  # nothing but the brush config is written

@@ -4,7 +4,7 @@
 Reads a table of z (m), width, drag, offset (mm), fits Width, Drag (lines) and
 Offset (parabola) by least squares (paper section IV-B, System Identification),
 prints the coefficients and residuals and writes a brush config (``out``, default
-``conf/brush/calibrated.yaml``) with the keys of ``conf/brush/dynamic.yaml``, so
+``conf/brush/calibrated.yaml``) with every key of the dynamic brush's schema, so
 that ``brush=calibrated`` selects it. Bad input: one line on stderr, exit code 2.
 """
 
@@ -22,8 +22,11 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import MissingMandatoryValue
 
 from torchcalli.brush.calibration import fit_brush, load_measurements
+from torchcalli.config import register_configs
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write_text
+
+register_configs()
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="calibrate")

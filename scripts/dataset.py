@@ -36,14 +36,12 @@ prepare_argv(("out", "chars", "data.source"), conf_dir=CONF, schema=DatasetJobCo
 quiet_hydra()  # this job writes only into out: no Hydra run folder, no log file
 
 import hydra
-from hydra.core.config_store import ConfigStore
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 
 from torchcalli.config import register_configs
 
 register_configs()
-ConfigStore.instance().store(name="dataset_schema", node=DatasetJobConfig)
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="dataset")

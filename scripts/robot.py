@@ -12,9 +12,7 @@ or ``robot.urdf=/path/to/panda.urdf``. A user error prints one line and exits 2.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
 
@@ -23,27 +21,16 @@ quiet_hydra()  # this job writes only into DIR/robot: no Hydra run folder, no lo
 
 import hydra
 import torch
-from hydra.core.config_store import ConfigStore
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
+from torchcalli.config import register_configs
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import check_complete, load_torch
-from torchcalli.robot.config import RobotConfig
 from torchcalli.robot.export import format_summary, write_robot_outputs
 from torchcalli.schedule import Schedule
 
-
-@dataclass
-class RobotJobConfig:
-    """``scripts/robot.py``: a run directory and the workcell (``robot`` group)."""
-
-    defaults: list[Any] = field(default_factory=lambda: ["_self_", {"robot": "panda"}])
-    run_dir: str | None = None
-    robot: RobotConfig = field(default_factory=RobotConfig)
-
-
-ConfigStore.instance().store(name="robot_job", node=RobotJobConfig)
+register_configs()
 
 
 def load_result(run_dir: Path) -> dict:

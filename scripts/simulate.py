@@ -18,16 +18,13 @@ from torchcalli.cli import prepare_argv, run_hydra, user_errors
 prepare_argv(keys=(), conf_dir=Path(__file__).resolve().parents[1] / "conf")  # brush=foo refused
 
 import math
-from dataclasses import dataclass, field
-from typing import Any
 
 import hydra
 import numpy as np
 import torch
-from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import to_absolute_path
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf
 
 from torchcalli.config import CanvasConfig, register_configs, resolve_device
 from torchcalli.errors import TorchcalliError
@@ -36,24 +33,7 @@ from torchcalli.render import SplatConfig
 from torchcalli.schedule import Schedule, ScheduleConfig
 from torchcalli.simulate import as_brush, simulate
 
-
-@dataclass
-class SimulateConfig:
-    """Schema of ``conf/simulate.yaml``."""
-
-    trajectory: str = MISSING
-    out: str = MISSING
-    device: str = "cpu"
-    # the file's schedule wins (a run's trajectory.json or result.pt has one) unless
-    # schedule.* is given on the command line
-    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
-    canvas: CanvasConfig = field(default_factory=CanvasConfig)
-    splat: SplatConfig = field(default_factory=SplatConfig)
-    brush: Any = MISSING
-
-
 register_configs()
-ConfigStore.instance().store(name="simulate_schema", node=SimulateConfig)
 
 
 def _png(ink: torch.Tensor) -> bytes:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import subprocess
 from pathlib import Path
@@ -171,8 +172,13 @@ def test_calibrate_script_writes_a_brush_config_group_option(runs):
     written = workdir / "conf" / "brush" / "calibrated.yaml"  # relative to the user's cwd
     assert written.is_file()
     assert "width" in out and "rms" in out and str(written) in out
-    keys = set(OmegaConf.load(REPO / "conf" / "brush" / "dynamic.yaml").keys())
+    # every key of the schema, as conf/brush/dynamic.yaml selects it
+    keys = {"defaults"} | {f.name for f in dataclasses.fields(DynamicBrushConfig)}
     assert set(OmegaConf.load(written).keys()) == keys
+    assert (
+        OmegaConf.load(written).defaults
+        == OmegaConf.load(REPO / "conf/brush/dynamic.yaml").defaults
+    )
     with initialize_config_dir(config_dir=str(workdir / "conf"), version_base=None):
         cfg = compose(overrides=["+brush=calibrated"])
     brush = build_brush(cfg.brush)

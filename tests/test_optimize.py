@@ -116,10 +116,10 @@ def test_chosen_orders_below_the_padding():
     res = optimize_character("二", small(orders=[3, 8], samples=12, draw_samples=12))
     nodes = res.nodes.clone()
     orders = torch.tensor([3, 3])
-    from torchcalli.optimize import _dense
+    from torchcalli.optimize.evaluate import dense
 
-    dense = _dense(nodes, orders, 12)
-    assert dense.shape == (2, 12, 3)
+    points = dense(nodes, orders, 12)
+    assert points.shape == (2, 12, 3)
     assert res.nodes.shape == (2, 3, 9)
 
 
@@ -175,3 +175,25 @@ def test_missing_device():
     cfg.device = "cuda:3"
     with pytest.raises(TorchcalliError, match="not available"):
         optimize_character("一", cfg)
+
+
+def test_a_trial_step_far_off_the_page_is_a_cost_not_an_error():
+    # an LM trial 30 m off the page (outside what render_points accepts from a user)
+    # must come back as residuals the solver can reject, not fail the whole batch
+    from torchcalli.optimize import character_problems, setup
+    from torchcalli.simulate import render_points
+
+    su = setup(small())
+    ps = character_problems(tc.load_character("二"), su)
+    index = torch.arange(len(ps.x0))
+    far = ps.x0.clone().reshape(len(index), 3, -1)
+    far[:, 0] += 30000.0
+    far = far.reshape(len(index), -1)
+    with pytest.raises(TorchcalliError, match="within"):
+        render_points(torch.full((1, 4, 3), 30000.0))  # a user's points: refused
+    r = ps.residual(far, index)
+    r_j, jac = ps.jacobian(far, index)
+    assert torch.isfinite(r).all() and torch.isfinite(jac).all()
+    assert torch.allclose(r, r_j)
+    cost_far, cost_start = (r**2).sum(1), (ps.residual(ps.x0, index) ** 2).sum(1)
+    assert (cost_far > cost_start).all()  # off the page paints nothing: the solver rejects it

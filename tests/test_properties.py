@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 
 import torchcalli as tc
 from torchcalli.brush.calibration import fit_brush, load_measurements
-from torchcalli.chars import GLYPH_LIMIT, _character_from_json, parse_name, parse_svg_path
+from torchcalli.chars import GLYPH_LIMIT, character_from_json, parse_name, parse_svg_path
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import load_trajectory
 
@@ -121,7 +121,7 @@ def records(draw):
 
 @given(records() | json_values)
 def test_character_record_is_a_character_or_a_user_error(data):
-    character = or_refused(_character_from_json, "思", data, "test")
+    character = or_refused(character_from_json, "思", data, "test")
     if character is not None:
         assert len(character.strokes) == len(data["strokes"]) >= 1
         for stroke in character.strokes:
@@ -140,7 +140,7 @@ def test_a_well_formed_record_is_read_whole(pairs):
     with its median as given (an outline without an area is refused)."""
     data = {"strokes": [p for p, _ in pairs], "medians": [[list(q) for q in m] for _, m in pairs]}
     try:
-        character = _character_from_json("思", data, "test")
+        character = character_from_json("思", data, "test")
     except TorchcalliError as exc:
         assert "has no outline" in str(exc)
         return

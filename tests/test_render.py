@@ -8,6 +8,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from tests.reference import rasterize_dense
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import DISC, TEARDROP, Footprint
@@ -18,7 +19,6 @@ from torchcalli.render import (
     footprint_splats,
     params_splats,
     rasterize,
-    rasterize_dense,
     rasterize_jacobian,
     render_footprint,
     splat_params,

@@ -10,10 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from scipy.spatial.transform import Rotation
 
 from tests.conftest import REPO
+from torchcalli.config import register_configs
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.config import PANDA_VELOCITY_LIMIT_RAD_S, RobotConfig, as_robot_config
 from torchcalli.robot.urdf import default_urdf, load_robot, rpy_to_matrix
@@ -207,9 +209,11 @@ def test_bad_links_and_home_are_user_errors():
 
 
 def test_panda_yaml_matches_the_schema_defaults():
-    yaml = OmegaConf.load(REPO / "conf" / "robot" / "panda.yaml")
-    merged = OmegaConf.merge(OmegaConf.structured(RobotConfig), yaml)  # a typo would raise
-    cfg = OmegaConf.to_object(merged)
+    register_configs()
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        composed = compose(config_name="config", overrides=["robot=panda"])
+    assert OmegaConf.load(REPO / "conf" / "robot" / "panda.yaml").defaults == ["panda_schema"]
+    cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RobotConfig), composed.robot))
     assert cfg == RobotConfig()
     assert load_robot(cfg).n_joints == 7  # and it builds the robot it describes
     with pytest.raises(TorchcalliError, match="papr"):

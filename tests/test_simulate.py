@@ -17,10 +17,11 @@ from omegaconf import OmegaConf
 from torch.func import jacfwd
 
 from tests.conftest import REPO
+from tests.reference import rasterize_dense
 from torchcalli.brush import DynamicBrushConfig, SimpleBrushConfig, build_brush
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
-from torchcalli.render import SplatConfig, footprint_splats, rasterize_dense
+from torchcalli.render import SplatConfig, footprint_splats
 from torchcalli.simulate import render_jacobian, render_points, simulate
 from torchcalli.traj import OrderBatch
 

@@ -45,6 +45,7 @@ __all__ = [
     "Stroke",
     "parse_name",
     "parse_svg_path",
+    "character_from_json",
     "embedded_characters",
     "load_character",
     "cache_dir",
@@ -260,7 +261,9 @@ def _render_masks(character: Character, size_mm: float, pixels: int) -> np.ndarr
     return out
 
 
-def _character_from_json(char: str, data: object, where: str) -> Character:
+def character_from_json(char: str, data: object, where: str) -> Character:
+    """A :class:`Character` from one Make Me a Hanzi record (``strokes``, ``medians``);
+    ``where`` names the record in the one-line error a malformed one gets."""
     if not isinstance(data, dict) or "strokes" not in data or "medians" not in data:
         raise TorchcalliError(f"{where}: not a character record (needs 'strokes' and 'medians')")
     paths, medians = data["strokes"], data["medians"]
@@ -307,7 +310,7 @@ def _read_json_file(path: Path, char: str) -> Character:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise TorchcalliError(f"{path}: corrupt character file ({exc})") from None
-    return _character_from_json(char, data, str(path))
+    return character_from_json(char, data, str(path))
 
 
 @functools.lru_cache(maxsize=4)
@@ -337,7 +340,7 @@ def _from_path(char: str, source: Path) -> Character | None:
         if char not in index:
             return None
         lineno, line = index[char]
-        return _character_from_json(char, json.loads(line), f"{source}:{lineno}")
+        return character_from_json(char, json.loads(line), f"{source}:{lineno}")
     raise TorchcalliError(f"character data source {source} does not exist")
 
 

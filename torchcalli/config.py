@@ -30,6 +30,9 @@ __all__ = [
     "AppConfig",
     "SimpleBrushConfig",
     "DynamicBrushConfig",
+    "SimulateConfig",
+    "CalibrateConfig",
+    "RobotJobConfig",
     "to_app_config",
     "resolve_device",
     "register_configs",
@@ -118,6 +121,44 @@ class AppConfig:
         self.brush = _brush_config(self.brush)
 
 
+@dataclass
+class SimulateConfig:
+    """``scripts/simulate.py`` (``conf/simulate.yaml``): a trajectory file drawn into a PNG.
+
+    Relative paths are taken from the directory the command runs in.
+    """
+
+    # JSON {"strokes": [[[x, y, z], ...], ...]} (mm) or .pt: (S, M, 3) or a list of (M_s, 3)
+    trajectory: str = MISSING
+    out: str = MISSING  # PNG written: white paper, dark ink, all strokes composited
+    device: str = "cpu"  # cpu, cuda, cuda:N or auto
+    # the file's schedule wins (a run's trajectory.json or result.pt has one) unless
+    # schedule.* is given on the command line
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    canvas: CanvasConfig = field(default_factory=CanvasConfig)  # canvas.pixels=512 to evaluate
+    splat: SplatConfig = field(default_factory=SplatConfig)
+    brush: Any = MISSING  # the brush group: brush=dynamic or brush=simple
+
+
+@dataclass
+class CalibrateConfig:
+    """``scripts/calibrate.py`` (``conf/calibrate.yaml``): a brush fitted to measured marks.
+
+    Relative paths are taken from the directory the command runs in.
+    """
+
+    measurements: str = MISSING  # table: z (m), width, drag, offset (mm); '#' lines skipped
+    out: str = "conf/brush/calibrated.yaml"  # brush config written for brush=calibrated
+
+
+@dataclass
+class RobotJobConfig:
+    """``scripts/robot.py`` (``conf/robot_job.yaml``): a run directory and the workcell."""
+
+    run_dir: str | None = None  # the run directory of scripts/optimize.py
+    robot: RobotConfig = field(default_factory=RobotConfig)  # the robot group
+
+
 def _brush_config(brush: Any):
     """A registered brush config dataclass from itself, a kind, a mapping or None (dynamic)."""
     if brush is None or brush is MISSING or brush == MISSING:
@@ -186,10 +227,20 @@ def register_configs() -> None:
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()
-    cs.store(name="config_schema", node=AppConfig)
+    # one schema an app: conf/<app>.yaml starts its defaults with <app>_schema
+    for name, node in (
+        ("config_schema", AppConfig),  # scripts/optimize.py, conf/config.yaml
+        ("simulate_schema", SimulateConfig),
+        ("calibrate_schema", CalibrateConfig),
+        ("robot_job_schema", RobotJobConfig),
+    ):
+        cs.store(name=name, node=node)
     for kind, (config, _) in BRUSHES.items():
         cs.store(group="brush", name=f"{kind}_schema", node=config)
     cs.store(group="robot", name="panda_schema", node=RobotConfig)
     from torchcalli.twin import TwinConfig  # the twin's effects pull in pybullet: load late
 
     cs.store(group="twin", name="twin_schema", node=TwinConfig)
+    from torchcalli.data.build import DatasetJobConfig  # it reads AppConfig from here
+
+    cs.store(name="dataset_schema", node=DatasetJobConfig)

@@ -53,8 +53,8 @@ Fast path and reference
 :func:`rasterize` evaluates each splat only on the pixels whose centres lie in
 its cut-off box: the bounding box of the ellipse where its density has fallen to
 ``cutoff`` (``q = 2 ln(a / cutoff)``); results are scattered into the image.
-:func:`rasterize_dense` evaluates every splat against every pixel (for tests
-only); with ``truncate=True`` it applies the same cut-off boxes and equals the
+:func:`rasterize_dense` of ``tests/reference.py`` evaluates every splat against every
+pixel; with ``truncate=True`` it applies the same cut-off boxes and equals the
 fast path, forward and backward (gsplat keeps such a pure-torch reference).
 Dropping the tails changes the density of a pixel by at most ``cutoff`` per
 splat.
@@ -84,7 +84,9 @@ __all__ = [
     "window_density",
     "scatter_pixels",
     "rasterize",
-    "rasterize_dense",
+    "cutoff_boxes",
+    "in_box",
+    "splat_density",
     "render_footprint",
     "SPLAT_PARAMS",
     "splat_params",
@@ -277,7 +279,7 @@ def _check_splats(splats: Splats) -> None:
         raise TorchcalliError("splats.amplitude must be >= 0")
 
 
-def _cutoff_boxes(splats: Splats, cutoff: float, canvas: Canvas) -> Tensor:
+def cutoff_boxes(splats: Splats, cutoff: float, canvas: Canvas) -> Tensor:
     """Each splat's cut-off box as inclusive pixel index ranges; detached.
 
     The box bounds the ellipse where the density falls to ``cutoff``
@@ -305,12 +307,12 @@ def _cutoff_boxes(splats: Splats, cutoff: float, canvas: Canvas) -> Tensor:
     return torch.stack((first, last), dim=-2)
 
 
-def _in_box(index: Tensor, box_first: Tensor, box_last: Tensor, pixels: int) -> Tensor:
+def in_box(index: Tensor, box_first: Tensor, box_last: Tensor, pixels: int) -> Tensor:
     """index within [first, last] and on the canvas (shapes broadcast)."""
     return (index >= box_first) & (index <= box_last) & (index >= 0) & (index < pixels)
 
 
-def _density(splats: Splats, dx: Tensor, dy: Tensor) -> Tensor:
+def splat_density(splats: Splats, dx: Tensor, dy: Tensor) -> Tensor:
     """a exp(-q/2) at offsets dx, dy (mm) from the means; shapes broadcast with (B, G)."""
     ax, ay = splats.axis[..., 0], splats.axis[..., 1]
     sa, sc = splats.sigma[..., 0], splats.sigma[..., 1]
@@ -368,11 +370,11 @@ def splat_windows(splats: Splats, canvas: Canvas, cfg: SplatConfig | None = None
     cfg = as_splat_config(cfg)
     H, W = canvas.shape
     B = splats.amplitude.shape[0]
-    box = _cutoff_boxes(splats, cfg.cutoff, canvas)  # (B, G, 2, 2)
+    box = cutoff_boxes(splats, cfg.cutoff, canvas)  # (B, G, 2, 2)
     first, last = box[..., 0, :], box[..., 1, :]
     ix, iy = _pixel_span(first, last, canvas)  # (B, G, Px), (B, G, Py)
-    in_x = _in_box(ix, first[..., :1], last[..., :1], W)
-    in_y = _in_box(iy, first[..., 1:], last[..., 1:], H)
+    in_x = in_box(ix, first[..., :1], last[..., :1], W)
+    in_y = in_box(iy, first[..., 1:], last[..., 1:], H)
     mask = in_y.unsqueeze(-1) & in_x.unsqueeze(-2)
     b = torch.arange(B, device=ix.device).view(B, 1, 1, 1)
     flat = b * (H * W) + iy.unsqueeze(-1) * W + ix.unsqueeze(-2)
@@ -394,7 +396,7 @@ def window_density(splats: Splats, windows: SplatWindows, canvas: Canvas) -> Ten
     dtype = splats.means.dtype
     dx = (windows.ix.to(dtype) + 0.5) * h - splats.means[..., :1]  # (B, G, Px)
     dy = (windows.iy.to(dtype) + 0.5) * h - splats.means[..., 1:]  # (B, G, Py)
-    rho = _density(splats, dx.unsqueeze(-2), dy.unsqueeze(-1))
+    rho = splat_density(splats, dx.unsqueeze(-2), dy.unsqueeze(-1))
     return torch.where(windows.mask, rho, torch.zeros_like(rho))
 
 
@@ -469,12 +471,12 @@ def mark_windows(
     B, G = splats.amplitude.shape
     M, K = G // per_mark, per_mark
     device = splats.means.device
-    box = _cutoff_boxes(splats, cfg.cutoff, canvas).reshape(B, M, K, 2, 2)
+    box = cutoff_boxes(splats, cfg.cutoff, canvas).reshape(B, M, K, 2, 2)
     first, last = box[..., 0, :], box[..., 1, :]  # (B, M, K, 2)
     # one block per mark covering the union of its splats' boxes
     ix, iy = _pixel_span(first.amin(dim=2), last.amax(dim=2), canvas)  # (B, M, Px), (B, M, Py)
-    in_x = _in_box(ix.unsqueeze(2), first[..., :1], last[..., :1], W)  # (B, M, K, Px)
-    in_y = _in_box(iy.unsqueeze(2), first[..., 1:], last[..., 1:], H)
+    in_x = in_box(ix.unsqueeze(2), first[..., :1], last[..., :1], W)  # (B, M, K, Px)
+    in_y = in_box(iy.unsqueeze(2), first[..., 1:], last[..., 1:], H)
     mask = in_y.unsqueeze(-1) & in_x.unsqueeze(-2)
     on_x, on_y = (ix >= 0) & (ix < W), (iy >= 0) & (iy < H)
     b = torch.arange(B, device=device).view(B, 1, 1, 1)
@@ -597,43 +599,6 @@ def rasterize(splats: Splats, canvas: Canvas, cfg: SplatConfig | None = None) ->
     if not isinstance(canvas, Canvas):
         raise TorchcalliError(f"canvas must be a Canvas, got {type(canvas).__name__}")
     return _rasterize(splats, canvas, as_splat_config(cfg))
-
-
-def rasterize_dense(
-    splats: Splats,
-    canvas: Canvas,
-    cfg: SplatConfig | None = None,
-    *,
-    truncate: bool = True,
-) -> Tensor:
-    """Reference rasteriser for tests: every splat against every pixel.
-
-    Args:
-        splats: (B, G) splats, mm.
-        canvas: the raster.
-        cfg: splat settings.
-        truncate: apply the same cut-off boxes as :func:`rasterize` (then both
-            agree to rounding); False keeps every tail.
-    Returns:
-        (B, H, W) ink; works under torch.func transforms (jacfwd, vmap).
-    """
-    cfg = as_splat_config(cfg)
-    centers = canvas.pixel_centers(splats.means.device, splats.means.dtype)  # (H, W, 2)
-    px = centers[..., 0].reshape(1, 1, -1)
-    py = centers[..., 1].reshape(1, 1, -1)
-    dx = px - splats.means[..., :1]  # (B, G, H*W)
-    dy = py - splats.means[..., 1:]
-    rho = _density(splats, dx, dy)
-    if truncate:
-        box = _cutoff_boxes(splats, cfg.cutoff, canvas)  # (B, G, 2, 2)
-        first, last = box[..., 0, :].unsqueeze(-2), box[..., 1, :].unsqueeze(-2)
-        idx = torch.arange(canvas.pixels, device=splats.means.device)
-        in_x = _in_box(idx, first[..., 0], last[..., 0], canvas.pixels)  # (B, G, W)
-        in_y = _in_box(idx, first[..., 1], last[..., 1], canvas.pixels)  # (B, G, H)
-        inside = (in_y.unsqueeze(-1) & in_x.unsqueeze(-2)).flatten(-2)
-        rho = torch.where(inside, rho, torch.zeros_like(rho))
-    B = splats.amplitude.shape[0]
-    return ink_from_density(rho.sum(dim=1).reshape((B,) + canvas.shape))
 
 
 def render_footprint(fp: Footprint, canvas: Canvas, cfg: SplatConfig | None = None) -> Tensor:

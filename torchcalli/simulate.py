@@ -213,6 +213,7 @@ def render_points(
     canvas: Canvas | None = None,
     init_state: Tensor | None = None,
     splat: SplatConfig | None = None,
+    check: bool = True,
 ) -> Tensor:
     """Draw a batch of dense trajectories: the objective's V (paper eq. (17)).
 
@@ -222,10 +223,14 @@ def render_points(
         canvas: the raster (default :class:`Canvas`: 120 mm on 128 px).
         init_state: (B, 7) brush states to start from, or None (freshly dipped).
         splat: rasteriser settings (default :class:`SplatConfig`).
+        check: refuse points out of range (|x|, |y| <= 10 m, |z| <= 1 m). The
+            optimiser's inner loop passes False: it checked its start once, and a
+            trial step far off the page is one the solver rejects, not an error.
     Returns:
         (B, H, W) ink in [0, 1], differentiable in ``points``.
     """
-    _check_points(points)
+    if check:
+        _check_points(points)
     brush = as_brush(brush)
     fp, _ = brush.footprints(points, init_state)
     return render_footprint(fp, _as_canvas(canvas), splat)
@@ -298,6 +303,7 @@ def render_jacobian(
     canvas: Canvas | None = None,
     init_state: Tensor | None = None,
     splat: SplatConfig | None = None,
+    check: bool = True,
 ) -> tuple[Tensor, Tensor]:
     """Images and their Jacobian with respect to the node values (module docstring).
 
@@ -308,13 +314,15 @@ def render_jacobian(
         canvas: the raster (default :class:`Canvas`).
         init_state: (B, 7) start states, or None (freshly dipped); held constant.
         splat: rasteriser settings.
+        check: refuse nodes and points out of range, as :func:`render_points`.
     Returns:
         images (B, H, W) ink, equal to ``render_points(batch.dense(nodes), ...)``,
         and J (B, H*W, 3*(Nmax+1)): d images.reshape(B, H*W) / d
         nodes.reshape(B, 3*(Nmax+1)); columns of padded nodes are zero.
         Neither carries an autograd graph.
     """
-    _check_nodes(nodes, batch)
+    if check:
+        _check_nodes(nodes, batch)
     brush = as_brush(brush)
     canvas = _as_canvas(canvas)
     cfg = as_splat_config(splat)
@@ -330,7 +338,8 @@ def render_jacobian(
 
     eye = torch.eye(cols, dtype=nodes.dtype, device=nodes.device).reshape(cols, 1, 3, n1)
     with torch.no_grad():
-        _check_points(torch.einsum("bmk,bck->bmc", matrix, nodes))
+        if check:
+            _check_points(torch.einsum("bmk,bck->bmc", matrix, nodes))
         # 1.-2. d splat parameters / dX by forward mode through the brush and the
         # splat layout, all problems perturbed at once per unit tangent
         p_all, dp = vmap(lambda t: jvp(params, (nodes,), (t.expand(b, 3, n1),)))(eye)

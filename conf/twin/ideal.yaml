@@ -2,5 +2,3 @@
 # torchcalli.twin.TwinConfig; each effect: enabled and its parameters (see its module).
 defaults:
   - twin_schema
-name: ideal
-supersample: 2  # the world paints at 2x the scan's resolution

@@ -14,9 +14,9 @@ arm:
   # trails straight runs by ~0.1 (Kd / Kp) v = 0.2 mm at 20 mm/s and still overshoots
   # turns; on 思 and 我 it writes 0.3 mm off on average, 1.3-1.5 mm at worst
   velocity_feedforward: 0.9
-  # the worst miss is 3.7 mm, in the fast transits in the air (1.5 mm while writing); a
-  # 5 mm miss would put a stroke beside its own width: the arm cannot follow
-  max_tracking_error_mm: 5.0
+  # max_tracking_error_mm, 5 mm by default: the worst miss is 3.7 mm, in the fast transits
+  # in the air (1.5 mm while writing); a 5 mm miss would put a stroke beside its own
+  # width: the arm cannot follow
 calibration:
   enabled: true
   # the sheet 0.5 mm lower than the touch-off: the soft tip is seen to touch before it
@@ -50,8 +50,6 @@ scan:
   # dried ink scans dark gray, not black: the authors' scans' ink pixels have a median
   # gray of 10-58 of 255
   ink_black: 40.0
-  # the defaults, stated for the bound on misregistration (<= 1.5 mm, <= 1.5 deg): the
-  # sheet ~1 mm and 0.8 deg off on the glass, 0.4 % larger
-  shift_mm: [0.6, -0.8]
-  rotation_deg: 0.8
-  scale: 1.004
+  # the defaults, within the bound on misregistration (<= 1.5 mm, <= 1.5 deg): the sheet
+  # ~1 mm and 0.8 deg off on the glass (shift_mm [0.6, -0.8], rotation_deg 0.8), 0.4 %
+  # larger (scale 1.004)

@@ -1,0 +1,59 @@
+"""The dense reference rasteriser: every splat against every pixel, plain torch.
+
+The package's fast paths (:func:`torchcalli.render.rasterize` and the windowed
+Jacobians) are tested against it, and ``benchmarks/bench_simulator.py`` times it
+as their baseline.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchcalli.canvas import Canvas
+from torchcalli.render import (
+    SplatConfig,
+    Splats,
+    as_splat_config,
+    cutoff_boxes,
+    in_box,
+    ink_from_density,
+    splat_density,
+)
+
+
+def rasterize_dense(
+    splats: Splats,
+    canvas: Canvas,
+    cfg: SplatConfig | None = None,
+    *,
+    truncate: bool = True,
+) -> Tensor:
+    """Reference rasteriser for tests: every splat against every pixel.
+
+    Args:
+        splats: (B, G) splats, mm.
+        canvas: the raster.
+        cfg: splat settings.
+        truncate: apply the same cut-off boxes as :func:`rasterize` (then both
+            agree to rounding); False keeps every tail.
+    Returns:
+        (B, H, W) ink; works under torch.func transforms (jacfwd, vmap).
+    """
+    cfg = as_splat_config(cfg)
+    centers = canvas.pixel_centers(splats.means.device, splats.means.dtype)  # (H, W, 2)
+    px = centers[..., 0].reshape(1, 1, -1)
+    py = centers[..., 1].reshape(1, 1, -1)
+    dx = px - splats.means[..., :1]  # (B, G, H*W)
+    dy = py - splats.means[..., 1:]
+    rho = splat_density(splats, dx, dy)
+    if truncate:
+        box = cutoff_boxes(splats, cfg.cutoff, canvas)  # (B, G, 2, 2)
+        first, last = box[..., 0, :].unsqueeze(-2), box[..., 1, :].unsqueeze(-2)
+        idx = torch.arange(canvas.pixels, device=splats.means.device)
+        in_x = in_box(idx, first[..., 0], last[..., 0], canvas.pixels)  # (B, G, W)
+        in_y = in_box(idx, first[..., 1], last[..., 1], canvas.pixels)  # (B, G, H)
+        inside = (in_y.unsqueeze(-1) & in_x.unsqueeze(-2)).flatten(-2)
+        rho = torch.where(inside, rho, torch.zeros_like(rho))
+    B = splats.amplitude.shape[0]
+    return ink_from_density(rho.sum(dim=1).reshape((B,) + canvas.shape))

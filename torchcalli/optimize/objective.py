@@ -1,0 +1,74 @@
+"""The objective of one batch of (stroke, order) problems (paper eq. (17)), for the LM.
+
+``|V(X) - I|^2 + sum_k beta_k z_k^2``: ``V`` the virtual brush's image of the
+stroke drawn along the Chebyshev trajectory with node values ``X``, ``I`` the
+stroke's reference image. The Jacobian is the rasteriser's fast one
+(:func:`torchcalli.simulate.render_jacobian`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import torch
+from torch import Tensor
+
+from torchcalli.canvas import Canvas
+from torchcalli.render import SplatConfig
+from torchcalli.simulate import render_jacobian, render_points
+from torchcalli.traj import OrderBatch
+
+if TYPE_CHECKING:
+    from torchcalli.optimize.problems import Problems
+
+__all__ = ["objective"]
+
+
+def take_batch(batch: OrderBatch, index: Tensor) -> OrderBatch:
+    """The rows ``index`` of an :class:`~torchcalli.traj.OrderBatch`."""
+    return OrderBatch(
+        orders=batch.orders[index], mask=batch.mask[index], matrix=batch.matrix[index]
+    )
+
+
+def objective(
+    prob: Problems, brush, canvas: Canvas, splat: SplatConfig
+) -> tuple[Callable, Callable]:
+    """residual(x, index) and jacobian(x, index) of eq. (17) for the LM solver.
+
+    Neither refuses a point far off the page: the start was checked when the
+    problems were built, and a wild trial step only costs more, so the solver
+    rejects it (a refusal there would fail every problem of the batch)."""
+    n1 = prob.batch.n_max + 1
+
+    def pieces(x: Tensor, index: Tensor):
+        nodes = x.reshape(len(index), 3, n1)
+        batch = take_batch(prob.batch, index)
+        state = None if prob.init_state is None else prob.init_state[index]
+        return nodes, batch, state
+
+    def regulariser(nodes: Tensor, index: Tensor) -> Tensor:
+        return prob.sqrt_beta[index] * nodes[:, 2, :]  # (b, Nmax+1)
+
+    def residual(x: Tensor, index: Tensor) -> Tensor:
+        nodes, batch, state = pieces(x, index)
+        img = render_points(
+            batch.dense(nodes), brush, canvas, init_state=state, splat=splat, check=False
+        )
+        r_img = (img - prob.reference[index]).reshape(len(index), -1)
+        return torch.cat([r_img, regulariser(nodes, index)], dim=1)
+
+    def jacobian(x: Tensor, index: Tensor) -> tuple[Tensor, Tensor]:
+        nodes, batch, state = pieces(x, index)
+        img, j_img = render_jacobian(
+            nodes, batch, brush, canvas, init_state=state, splat=splat, check=False
+        )
+        r_img = (img - prob.reference[index]).reshape(len(index), -1)
+        j_reg = torch.zeros(len(index), n1, 3 * n1, dtype=j_img.dtype, device=j_img.device)
+        k = torch.arange(n1, device=x.device)
+        j_reg[:, k, 2 * n1 + k] = prob.sqrt_beta[index]
+        r = torch.cat([r_img, regulariser(nodes, index)], dim=1)
+        return r, torch.cat([j_img, j_reg], dim=1)
+
+    return residual, jacobian

@@ -1,0 +1,140 @@
+"""The (stroke, order) least-squares problems of eq. (17), their bounds, for any solver."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from torchcalli.canvas import Canvas
+from torchcalli.chars import Character
+from torchcalli.config import OptimizeConfig
+from torchcalli.optimize.configure import DTYPES, Setup
+from torchcalli.optimize.objective import objective
+from torchcalli.render import SplatConfig
+from torchcalli.simulate import render_points
+from torchcalli.traj import OrderBatch, nodes_from_median
+
+__all__ = [
+    "ProblemSet",
+    "Problems",
+    "bounds",
+    "build_problems",
+    "character_problems",
+    "pixel_error",
+    "problem_set",
+]
+
+
+@dataclass(frozen=True)
+class Problems:
+    """A batch of (stroke, order) problems; B rows."""
+
+    batch: OrderBatch
+    x0: Tensor  # (B, 3 (Nmax+1)) flattened nodes
+    reference: Tensor  # (B, H, W)
+    sqrt_beta: Tensor  # (B, Nmax+1) zero at padded nodes
+    init_state: Tensor | None  # (B, 7) or None (freshly dipped)
+    stroke: Tensor  # (B,) long index into the flat list of strokes
+    order: Tensor  # (B,) long
+
+
+def build_problems(
+    medians: Sequence[Tensor],
+    references: Tensor,
+    strokes: Sequence[int],
+    opt: OptimizeConfig,
+    init_state: Tensor | None,
+    device: torch.device,
+) -> Problems:
+    orders = list(opt.orders)
+    n_max = max(orders)
+    rows_stroke = [s for s in strokes for _ in orders]
+    rows_order = [n for _ in strokes for n in orders]
+    dtype = DTYPES[opt.dtype]
+    batch = OrderBatch.build(rows_order, opt.samples, dtype=dtype, device=device)
+    x0 = torch.zeros(len(rows_order), 3, n_max + 1, dtype=dtype, device=device)
+    beta = torch.zeros(len(rows_order), n_max + 1, dtype=dtype, device=device)
+    for b, (s, n) in enumerate(zip(rows_stroke, rows_order, strict=True)):
+        x0[b, :, : n + 1] = nodes_from_median(medians[s], n, opt.z0).to(x0)
+        beta[b, : n + 1] = opt.beta
+        beta[b, n] += opt.beta_end
+    stroke = torch.tensor(rows_stroke, dtype=torch.long, device=device)
+    state = None if init_state is None else init_state.to(x0).expand(len(rows_order), -1)
+    return Problems(
+        batch=batch,
+        x0=x0.reshape(len(rows_order), -1),
+        reference=references.to(device=device, dtype=dtype)[stroke],
+        sqrt_beta=beta.sqrt(),
+        init_state=state,
+        stroke=stroke,
+        order=torch.tensor(rows_order, dtype=torch.long, device=device),
+    )
+
+
+def bounds(prob: Problems, opt: OptimizeConfig) -> tuple[Tensor, Tensor, Tensor]:
+    b, p = prob.x0.shape
+    n1 = p // 3
+    lower = torch.full((b, 3, n1), -math.inf, device=prob.x0.device)
+    upper = torch.full((b, 3, n1), math.inf, device=prob.x0.device)
+    lower[:, 2] = 0.0  # the brush stays on or above the paper at the nodes
+    upper[:, 2] = opt.z_max  # no deeper than the deepest calibrated press
+    active = prob.batch.mask[:, None, :].expand(b, 3, n1)
+    return lower.reshape(b, p), upper.reshape(b, p), active.reshape(b, p)
+
+
+@dataclass(frozen=True)
+class ProblemSet:
+    """The (stroke, order) least-squares problems of a character, for any solver.
+
+    Attributes:
+        residual: residual(x (b, P), index (b,) long) -> r (b, R): eq. (17) as
+            residuals, pixel differences then sqrt(beta_k) z_k.
+        jacobian: jacobian(x, index) -> (r (b, R), J (b, R, P)), the fast path.
+        x0: (B, P) initial node values, flattened (B, 3, Nmax+1).
+        lower, upper: (B, P) box bounds (z in [0, z_max]; x, y free).
+        active: (B, P) bool, False at padded nodes.
+        stroke, order: (B,) long, which stroke and order each problem is.
+    """
+
+    residual: Callable
+    jacobian: Callable
+    x0: Tensor
+    lower: Tensor
+    upper: Tensor
+    active: Tensor
+    stroke: Tensor
+    order: Tensor
+
+
+def problem_set(prob: Problems, su: Setup) -> ProblemSet:
+    residual, jacobian = objective(prob, su.brush, su.canvas, su.splat)
+    lower, upper, active = bounds(prob, su.opt)
+    return ProblemSet(residual, jacobian, prob.x0, lower, upper, active, prob.stroke, prob.order)
+
+
+def character_problems(character: Character, su: Setup) -> ProblemSet:
+    """All strokes x orders of a freshly dipped character as one :class:`ProblemSet`."""
+    prob = build_problems(
+        character.medians_mm(su.canvas),
+        character.stroke_masks(su.canvas),
+        list(range(len(character))),
+        su.opt,
+        None,
+        su.device,
+    )
+    return problem_set(prob, su)
+
+
+def pixel_error(prob: Problems, x: Tensor, brush, canvas: Canvas, splat: SplatConfig) -> Tensor:
+    """(B,) sum of squared pixel differences, and the images (B, H, W)."""
+    b = len(x)
+    nodes = x.reshape(b, 3, -1)
+    with torch.no_grad():
+        img = render_points(
+            prob.batch.dense(nodes), brush, canvas, init_state=prob.init_state, splat=splat
+        )
+    return ((img - prob.reference) ** 2).sum((-2, -1)), img

@@ -1,0 +1,84 @@
+"""The optimised character (:class:`Result`) and its file format (``result.pt``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from torchcalli.errors import TorchcalliError
+from torchcalli.io import atomic_write, check_complete, load_torch
+from torchcalli.schedule import Schedule
+
+__all__ = ["Result"]
+
+
+@dataclass(frozen=True)
+class Result:
+    """The optimised character, as tensors on the configured device.
+
+    Attributes:
+        char: the character.
+        orders: (S,) long, chosen polynomial order per stroke.
+        nodes: (S, 3, Nmax+1) mm, CGL node values of the chosen order (padded columns 0).
+        initial_nodes: (S, 3, Nmax+1) mm, the nodes the optimisation started from.
+        trajectory: (S, M, 3) mm, dense commanded brush trajectory in the paper frame
+            (``M = draw_samples``), what :func:`torchcalli.simulate` takes.
+        times: (S, M) s, time stamps of ``trajectory`` from the schedule (3-D arc
+            length at the writing speed, as the robot writes it).
+        states: (S, M, 7) brush states (x, y, z, w, d, o, theta) along ``trajectory``.
+        reference, initial, optimized: (S, H, W) stroke images on the optimisation canvas.
+        cost: (B, T+1) LM cost history of every (stroke, order) problem.
+        problem_stroke, problem_order: (B,) long, which stroke and order each problem is.
+        metrics: plain-JSON summary (IoU, pixel errors, iterations, timings).
+    """
+
+    char: str
+    orders: Tensor
+    nodes: Tensor
+    initial_nodes: Tensor
+    trajectory: Tensor
+    times: Tensor
+    states: Tensor
+    reference: Tensor
+    initial: Tensor
+    optimized: Tensor
+    cost: Tensor
+    problem_stroke: Tensor
+    problem_order: Tensor
+    metrics: dict
+
+    @property
+    def schedule(self) -> Schedule:
+        """The writing schedule the strokes were optimised for (``metrics["schedule"]``)."""
+        if "schedule" not in self.metrics:  # a result written before schedules: dipped always
+            return Schedule(dipped=(True,) * len(self.orders))
+        return Schedule.from_dict(self.metrics["schedule"])
+
+    def node_list(self) -> list[Tensor]:
+        """Per stroke, its (3, N_s+1) node values."""
+        return [self.nodes[s, :, : int(n) + 1] for s, n in enumerate(self.orders)]
+
+    def to_dict(self) -> dict:
+        return {f: getattr(self, f) for f in self.__dataclass_fields__}
+
+    def save(self, path: str | Path) -> Path:
+        """Write the result as a ``torch.save`` dict of tensors (atomically)."""
+        data = {
+            k: v.detach().cpu() if isinstance(v, Tensor) else v for k, v in self.to_dict().items()
+        }
+        return atomic_write(path, lambda p: torch.save(data, p))
+
+    @classmethod
+    def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> Result:
+        """Read a result written by :meth:`save`; refused in a run marked ``INCOMPLETE``."""
+        check_complete(Path(path).parent)
+        data = load_torch(path, map_location)
+        if not isinstance(data, dict):
+            raise TorchcalliError(f"{path} is not a torchcalli result (not a dict)")
+        missing = set(cls.__dataclass_fields__) - set(data)
+        if missing:
+            raise TorchcalliError(f"{path} is not a torchcalli result (missing {sorted(missing)})")
+        return cls(**{k: data[k] for k in cls.__dataclass_fields__})

@@ -1,0 +1,262 @@
+"""Orchestration: every character's strokes x orders solved, the best order kept, the Results.
+
+When every stroke starts from a freshly dipped brush (the default schedule), all
+strokes x orders are independent and solved in one LM batch; otherwise a stroke
+not dipped starts from stroke s-1's chosen final state, so the strokes run in
+order, each batched over its orders (:mod:`torchcalli.schedule`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from torchcalli import lm
+from torchcalli.chars import Character, load_character
+from torchcalli.errors import TorchcalliError
+from torchcalli.optimize.configure import Setup, aimed_references, schedule_of, setup
+from torchcalli.optimize.evaluate import character_metrics, dense, render_strokes
+from torchcalli.optimize.problems import Problems, build_problems, pixel_error, problem_set
+from torchcalli.optimize.progress import Progress
+from torchcalli.optimize.result import Result
+from torchcalli.simulate import stroke_footprints
+
+__all__ = [
+    "initial_result",
+    "optimize_character",
+    "optimize_characters",
+    "optimize_loaded",
+]
+
+
+def solve_problems(prob: Problems, su: Setup, progress) -> tuple[Tensor, lm.LMInfo]:
+    ps = problem_set(prob, su)
+    return lm.solve(
+        ps.residual,
+        ps.x0,
+        jacobian=ps.jacobian,
+        lower=ps.lower,
+        upper=ps.upper,
+        active=ps.active,
+        cfg=su.solver,
+        callback=progress,
+    )
+
+
+@dataclass(frozen=True)
+class Solved:
+    """Every solved problem of a run, concatenated over the LM batches."""
+
+    x: Tensor  # (B, P)
+    x0: Tensor  # (B, P)
+    stroke: Tensor  # (B,) global stroke index
+    order: Tensor  # (B,)
+    error: Tensor  # (B,) final sum of squared pixel differences
+    image: Tensor  # (B, H, W)
+    cost: Tensor  # (B, T+1)
+    iterations: Tensor  # (B,)
+    converged: Tensor  # (B,)
+    reasons: list[str]
+
+
+def solve_all(medians, references, dipped, su: Setup, writer, solve: bool) -> Solved:
+    """Solve every (stroke, order) problem; ``dipped`` (one flag per stroke) from the schedules."""
+    batched = all(dipped)
+    if batched:  # every stroke freshly dipped: all strokes x orders in one batch
+        groups = [list(range(len(medians)))]
+    else:  # a stroke not dipped starts from stroke s-1's final state: strokes in order
+        groups = [[s] for s in range(len(medians))]
+    parts, state = [], None
+    for g, strokes in enumerate(groups):
+        if dipped[strokes[0]]:
+            state = None
+        prob = build_problems(medians, references, strokes, su.opt, state, su.device)
+        label = f"[{len(prob.x0)} problems]" if batched else f"[stroke {g + 1}/{len(groups)}]"
+        if solve:
+            progress = Progress(label, prob, writer)
+            x, info = solve_problems(prob, su, progress)
+        else:
+            x, info = prob.x0, unsolved_info(prob, su)
+        err, img = pixel_error(prob, x, su.brush, su.canvas, su.splat)
+        if not batched:
+            best = err.argmin()
+            points = prob.batch.dense(x.reshape(len(x), 3, -1))[best : best + 1]
+            state = su.brush.footprints(
+                points,
+                init_state=prob.init_state[best : best + 1]
+                if prob.init_state is not None
+                else None,
+            )[1][:, -1]
+        parts.append((prob, x, info, err, img))
+    t_max = max(info.cost.shape[1] for _, _, info, _, _ in parts)
+
+    def pad(c: Tensor) -> Tensor:
+        return torch.cat([c, c[:, -1:].expand(-1, t_max - c.shape[1])], dim=1)
+
+    return Solved(
+        x=torch.cat([x for _, x, _, _, _ in parts]),
+        x0=torch.cat([p.x0 for p, *_ in parts]),
+        stroke=torch.cat([p.stroke for p, *_ in parts]),
+        order=torch.cat([p.order for p, *_ in parts]),
+        error=torch.cat([e for *_, e, _ in parts]),
+        image=torch.cat([i for *_, i in parts]),
+        cost=torch.cat([pad(info.cost) for _, _, info, _, _ in parts]),
+        iterations=torch.cat([info.iterations for _, _, info, _, _ in parts]),
+        converged=torch.cat([info.converged for _, _, info, _, _ in parts]),
+        reasons=sum((info.reason_names() for _, _, info, _, _ in parts), []),
+    )
+
+
+def character_result(
+    character: Character, strokes: range, solved: Solved, su: Setup, timings
+) -> Result:
+    """The Result of one character whose global stroke indices are ``strokes``."""
+    opt = su.opt
+    n1 = max(opt.orders) + 1
+    mine = [(solved.stroke == s).nonzero().flatten() for s in strokes]
+    rows = torch.stack([cand[solved.error[cand].argmin()] for cand in mine])  # (S,)
+    problems = torch.cat(mine)
+    S = len(character)
+    nodes = solved.x[rows].reshape(S, 3, n1)
+    nodes0 = solved.x0[rows].reshape(S, 3, n1)
+    orders = solved.order[rows]
+    traj = dense(nodes, orders, opt.draw_samples)
+    schedule = schedule_of(character, su)
+    with torch.no_grad():
+        states = stroke_footprints(traj, su.brush, schedule)[1]
+    times = schedule.times(traj)  # the robot's writing program times the samples alike
+    reference = character.stroke_masks(su.canvas).to(su.device)
+    initial = render_strokes(nodes0, orders, su, opt.samples, su.canvas, schedule)
+    optimized = render_strokes(nodes, orders, su, opt.samples, su.canvas, schedule)
+    metrics = character_metrics(
+        character, su, nodes, nodes0, orders, reference, initial, optimized, schedule
+    )
+    metrics["pixel_error"] = {
+        "initial": float(((initial - reference) ** 2).sum()),
+        "optimized": float(((optimized - reference) ** 2).sum()),
+    }
+    for s, (row, cand) in enumerate(zip(rows.tolist(), mine, strict=True)):
+        metrics["strokes"][s].update(
+            pixel_error=float(solved.error[row]),
+            iterations=int(solved.iterations[row]),
+            stop=solved.reasons[row],
+            pixel_error_by_order={
+                str(int(solved.order[b])): float(solved.error[b]) for b in cand.tolist()
+            },
+        )
+    reasons = [solved.reasons[b] for b in problems.tolist()]
+    metrics["problems"] = {
+        "count": len(problems),
+        "converged": int(solved.converged[problems].sum()),
+        "iterations_max": int(solved.iterations[problems].max()),
+        "stop_reasons": {r: reasons.count(r) for r in sorted(set(reasons))},
+    }
+    metrics["time_s"] = timings
+    return Result(
+        char=character.char,
+        orders=orders,
+        nodes=nodes.detach(),
+        initial_nodes=nodes0,
+        trajectory=traj.detach(),
+        times=times.detach(),
+        states=states.detach(),
+        reference=reference,
+        initial=initial,
+        optimized=optimized,
+        cost=solved.cost[problems],
+        problem_stroke=solved.stroke[problems] - strokes.start,
+        problem_order=solved.order[problems],
+        metrics=metrics,
+    )
+
+
+def optimize_loaded(
+    characters: list[Character], su: Setup, writer=None, references: list[Tensor] | None = None
+) -> list[Result]:
+    """Optimise loaded characters with a :func:`setup`; one LM batch when dipping.
+
+    Args:
+        references: per character (S, H, W) stroke images to paint on the
+            optimisation canvas instead of the glyph's (e.g. another simulation's
+            strokes); None: the glyphs. Metrics still compare with the glyphs.
+    """
+    return run_characters(characters, su, writer, solve=True, references=references)
+
+
+def initial_result(character: Character, su: Setup) -> Result:
+    """The Result of the initial trajectories from the medians, nothing optimised."""
+    return run_characters([character], su, None, solve=False)[0]
+
+
+def run_characters(
+    characters: list[Character], su: Setup, writer, solve: bool, references=None
+) -> list[Result]:
+    t0 = time.perf_counter()
+    medians, refs, dipped, spans = [], [], [], []
+    for c, ch in enumerate(characters):
+        spans.append(range(len(medians), len(medians) + len(ch)))
+        medians += ch.medians_mm(su.canvas)
+        ref = ch.stroke_masks(su.canvas) if references is None else references[c].cpu()
+        if tuple(ref.shape) != (len(ch), *su.canvas.shape):
+            raise TorchcalliError(
+                f"references of {ch.char} must be (S, H, W) = ({len(ch)}, {su.canvas.pixels}, "
+                f"{su.canvas.pixels}), got {tuple(ref.shape)}"
+            )
+        refs.append(aimed_references(ref.float(), su, su.canvas))
+        dipped += schedule_of(ch, su).dipped
+    references = torch.cat(refs).to(su.device)
+    t_setup = time.perf_counter() - t0
+    solved = solve_all(medians, references, dipped, su, writer, solve)
+    t_solve = time.perf_counter() - t0 - t_setup
+    results = []
+    for ch, span in zip(characters, spans, strict=True):
+        timings = {"setup": t_setup, "solve": t_solve}
+        results.append(character_result(ch, span, solved, su, timings))
+    total = time.perf_counter() - t0
+    for r in results:
+        r.metrics["time_s"]["finish"] = total - t_setup - t_solve
+        r.metrics["time_s"]["total"] = total
+    return results
+
+
+def unsolved_info(prob: Problems, su: Setup) -> lm.LMInfo:
+    err, _ = pixel_error(prob, prob.x0, su.brush, su.canvas, su.splat)
+    b = len(err)
+    zeros = torch.zeros(b, dtype=torch.long, device=err.device)
+    return lm.LMInfo(
+        cost=(0.5 * err)[:, None],
+        iterations=zeros,
+        converged=torch.zeros(b, dtype=torch.bool, device=err.device),
+        reason=zeros,
+        lambda_=torch.full((b,), su.solver.lambda_init, device=err.device),
+        accepted=zeros,
+    )
+
+
+def optimize_character(char: str, cfg=None, writer=None) -> Result:
+    """Optimise one character's strokes at every order; the best order per stroke wins.
+
+    Args:
+        char: the character (``思``), ``U+601D`` or hex ``601d``.
+        cfg: an :class:`~torchcalli.config.AppConfig`, a Hydra/OmegaConf config of
+            the same shape, or None for the defaults.
+        writer: optional TensorBoard ``SummaryWriter`` for cost curves.
+    Returns:
+        The :class:`Result`, tensors on the configured device.
+    """
+    return optimize_characters([char], cfg, writer=writer)[0]
+
+
+def optimize_characters(chars: Sequence[str], cfg=None, writer=None) -> list[Result]:
+    """Optimise several characters in one batch of all their strokes and orders."""
+    if isinstance(chars, str):
+        chars = list(chars)
+    if not chars:
+        raise TorchcalliError("no characters to optimise")
+    su = setup(cfg)
+    characters = [load_character(c, source=su.app.data.source) for c in chars]
+    return optimize_loaded(characters, su, writer)
