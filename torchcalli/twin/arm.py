@@ -48,6 +48,7 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.robot.ik import JointTrajectory
 from torchcalli.robot.program import SEGMENTS
 from torchcalli.robot.urdf import RobotModel
+from torchcalli.twin.checks import check_ranges
 
 __all__ = [
     "FRANKA_KD_NMS_RAD",
@@ -156,19 +157,16 @@ def _per_joint(name: str, values: list[float] | float, n: int) -> np.ndarray:
 
 
 def validate(cfg: ArmConfig) -> None:
-    positive = {
-        "step_hz": cfg.step_hz,
-        "torque_limit_scale": cfg.torque_limit_scale,
-        "max_tracking_error_mm": cfg.max_tracking_error_mm,
-    }
-    for name, value in positive.items():
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise TorchcalliError(f"twin.arm.{name} must be a finite number > 0, got {value}")
-    a = cfg.velocity_feedforward
-    if not (isinstance(a, (int, float)) and 0 <= a <= 1):
-        raise TorchcalliError(
-            f"twin.arm.velocity_feedforward is a fraction in [0, 1] (1: full feed-forward), got {a}"
-        )
+    check_ranges(
+        "arm",
+        cfg,
+        {
+            "step_hz": (0.0, math.inf, False, False, "Hz"),
+            "torque_limit_scale": (0.0, math.inf, False, False),
+            "max_tracking_error_mm": (0.0, math.inf, False, False, "mm"),
+            "velocity_feedforward": (0.0, 1.0, True, True, "(1: full feed-forward)"),
+        },
+    )
 
 
 def _check_inputs(traj: JointTrajectory, model: RobotModel, pose: Tensor) -> None:

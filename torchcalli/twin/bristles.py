@@ -104,12 +104,13 @@ All images are float64 (H, W) on the twin's fine raster (:class:`Raster`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from torchcalli.errors import TorchcalliError
+from torchcalli.twin.checks import check_enabled, check_ranges
 from torchcalli.twin.ink import Reservoir, wetness
 from torchcalli.twin.raster import Raster, StrokePath
 
@@ -227,24 +228,8 @@ def validate(cfg: BristlesConfig) -> None:
     """
     if not isinstance(cfg, BristlesConfig):
         raise TorchcalliError(f"twin.bristles must be a BristlesConfig, got {type(cfg).__name__}")
-    if not isinstance(cfg.enabled, bool):
-        raise TorchcalliError(f"twin.bristles.enabled must be true or false, got {cfg.enabled!r}")
-    for f in fields(cfg):
-        if f.name == "enabled":
-            continue
-        v = getattr(cfg, f.name)
-        lo, hi, lo_in, hi_in = _RANGES[f.name]
-        lo, hi = (b(cfg) if callable(b) else b for b in (lo, hi))
-        allowed = f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
-        if f.name == "hairs":
-            ok, kind = isinstance(v, (int, np.integer)) and not isinstance(v, bool), "an integer"
-        else:
-            ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
-            ok, kind = ok and math.isfinite(v), "a finite number"
-        if not ok:
-            raise TorchcalliError(f"twin.bristles.{f.name} must be {kind} in {allowed}, got {v!r}")
-        if not ((v >= lo if lo_in else v > lo) and (v <= hi if hi_in else v < hi)):
-            raise TorchcalliError(f"twin.bristles.{f.name} = {v!r} is out of range: use {allowed}")
+    check_enabled("bristles", cfg)
+    check_ranges("bristles", cfg, _RANGES, integers=("hairs",))
 
 
 @dataclass(frozen=True)

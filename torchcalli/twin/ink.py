@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from torchcalli.errors import TorchcalliError
+from torchcalli.twin.checks import check_ranges
 
 __all__ = ["TYPICAL_WIDTH_MM", "InkConfig", "Reservoir", "wetness", "width_factor"]
 
@@ -42,16 +43,15 @@ class InkConfig:
 
     def check(self) -> None:
         """Raise :class:`TorchcalliError` for an impossible setting."""
-        for name, lo, hi in (
-            ("capacity_mm2", 0.0, math.inf),
-            ("dry_below", 0.0, 1.0),
-            ("min_width", 0.0, 1.0),
-        ):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise TorchcalliError(f"twin.ink.{name} must be a finite number, got {v!r}")
-            if not (lo < v <= hi if name != "capacity_mm2" else v > lo):
-                raise TorchcalliError(f"twin.ink.{name} must be in ({lo}, {hi}], got {v}")
+        check_ranges(
+            "ink",
+            self,
+            {
+                "capacity_mm2": (0.0, math.inf, False, False, "mm^2"),
+                "dry_below": (0.0, 1.0, False, True),
+                "min_width": (0.0, 1.0, False, True),
+            },
+        )
 
 
 class Reservoir:

@@ -32,12 +32,13 @@ All images are float64 (H, W) on the twin's fine raster (:class:`Raster`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from torchcalli.errors import TorchcalliError
+from torchcalli.twin.checks import check_enabled, check_ranges
 from torchcalli.twin.raster import Raster
 
 __all__ = ["PaperConfig", "apply", "grain_texture", "spread_mm", "validate"]
@@ -93,36 +94,31 @@ class PaperConfig:
     fibre_density_per_mm2: float = 20.0
 
 
-def _bad(name: str, value: object, allowed: str) -> TorchcalliError:
-    return TorchcalliError(f"twin.paper.{name} = {value!r} is out of range: use {allowed}")
-
-
 def validate(cfg: PaperConfig) -> None:
     """Raise a one-line :class:`TorchcalliError` naming ``twin.paper.<field>`` if a
     setting is out of its range (see :class:`PaperConfig`)."""
-    for f in fields(PaperConfig):
-        v = getattr(cfg, f.name)
-        if f.name == "enabled":
-            if not isinstance(v, bool | np.bool_):
-                raise _bad(f.name, v, "true or false")
-            continue
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise _bad(f.name, v, "a finite number")
-    ranges = {
-        "wicking_mm_per_sqrt_s": (0.0, 10.0, "[0, 10] mm/sqrt(s)", False),
-        "max_spread_mm": (0.0, 10.0, "(0, 10] mm", True),
-        "min_spread_mm": (0.0, cfg.max_spread_mm, "[0, max_spread_mm] mm", False),
-        "carried": (0.0, 1.0, "[0, 1]", False),
-        "dwell_smoothing_mm": (0.0, 5.0, "[0, 5] mm", False),
-        "grain_strength": (0.0, 1.0, "[0, 1]", False),
-        "fibre_length_mm": (0.0, 20.0, "(0, 20] mm", True),
-        "fibre_width_mm": (0.0, cfg.fibre_length_mm, "(0, fibre_length_mm] mm", True),
-        "fibre_density_per_mm2": (0.0, 100.0, "(0, 100] per mm^2", True),
-    }
-    for name, (lo, hi, allowed, open_lo) in ranges.items():
-        v = getattr(cfg, name)
-        if v > hi or v < lo or (open_lo and v <= lo):
-            raise _bad(name, v, allowed)
+    check_enabled("paper", cfg)
+    check_ranges(
+        "paper",
+        cfg,
+        {
+            "wicking_mm_per_sqrt_s": (0.0, 10.0, True, True, "mm/sqrt(s)"),
+            "max_spread_mm": (0.0, 10.0, False, True, "mm"),
+            "min_spread_mm": (0.0, lambda c: c.max_spread_mm, True, True, "mm"),
+            "carried": (0.0, 1.0, True, True),
+            "dwell_smoothing_mm": (0.0, 5.0, True, True, "mm"),
+            "grain_strength": (0.0, 1.0, True, True),
+            "fibre_length_mm": (0.0, 20.0, False, True, "mm"),
+            "fibre_width_mm": (
+                0.0,
+                lambda c: c.fibre_length_mm,
+                False,
+                True,
+                "mm (fibre_length_mm)",
+            ),
+            "fibre_density_per_mm2": (0.0, 100.0, False, True, "per mm^2"),
+        },
+    )
 
 
 def spread_mm(dwell: np.ndarray, cfg: PaperConfig) -> np.ndarray:

@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 from torchcalli.errors import TorchcalliError
+from torchcalli.twin.checks import check_enabled, check_ranges
 
 __all__ = ["ScanConfig", "apply", "page_matrix", "validate", "warp_page"]
 
@@ -86,24 +87,20 @@ def validate(cfg: ScanConfig, size_mm: float | None = None) -> None:
     """Raise a one-line :class:`TorchcalliError` naming ``twin.scan.<field>`` if a
     setting is out of its range (see :class:`ScanConfig`); ``size_mm``, where given,
     bounds the shift."""
-    if not isinstance(cfg.enabled, bool | np.bool_):
-        raise _bad("enabled", cfg.enabled, "true or false")
-    for name in ("blur_mm", "noise", "gamma", "rotation_deg", "scale", "paper_white", "ink_black"):
-        if not _finite(getattr(cfg, name)):
-            raise _bad(name, getattr(cfg, name), "a finite number")
-    ranges = {
-        "blur_mm": (0.0, 5.0, "[0, 5] mm"),
-        "noise": (0.0, 64.0, "[0, 64] gray levels"),
-        "gamma": (0.2, 5.0, "[0.2, 5]"),
-        "rotation_deg": (-180.0, 180.0, "[-180, 180] degrees"),
-        "scale": (0.5, 2.0, "[0.5, 2]"),
-        "paper_white": (0.0, 255.0, "(ink_black, 255]"),
-        "ink_black": (0.0, 255.0, "[0, paper_white)"),
-    }
-    for name, (lo, hi, allowed) in ranges.items():
-        v = getattr(cfg, name)
-        if not lo <= v <= hi:
-            raise _bad(name, v, allowed)
+    check_enabled("scan", cfg)
+    check_ranges(
+        "scan",
+        cfg,
+        {
+            "blur_mm": (0.0, 5.0, True, True, "mm"),
+            "noise": (0.0, 64.0, True, True, "gray levels"),
+            "gamma": (0.2, 5.0, True, True),
+            "rotation_deg": (-180.0, 180.0, True, True, "degrees"),
+            "scale": (0.5, 2.0, True, True),
+            "paper_white": (0.0, 255.0, True, True),
+            "ink_black": (0.0, 255.0, True, True),
+        },
+    )
     if cfg.ink_black >= cfg.paper_white:
         raise _bad("ink_black", cfg.ink_black, "[0, paper_white)")
     seq = isinstance(cfg.shift_mm, Sequence) and not isinstance(cfg.shift_mm, str)
