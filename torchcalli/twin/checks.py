@@ -8,7 +8,7 @@ outside its bounds, in one line naming ``twin.<effect>.<setting>``.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -41,7 +41,7 @@ def check_ranges(
     for name, bounds in ranges.items():
         lo, hi, lo_in, hi_in = bounds[:4]
         unit = f" {bounds[4]}" if len(bounds) > 4 else ""
-        lo, hi = (b(cfg) if isinstance(b, Callable) else b for b in (lo, hi))
+        lo, hi = (b(cfg) if callable(b) else b for b in (lo, hi))
         allowed = f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}{unit}"
         v = getattr(cfg, name)
         integer = name in integers

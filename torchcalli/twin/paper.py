@@ -109,13 +109,7 @@ def validate(cfg: PaperConfig) -> None:
             "dwell_smoothing_mm": (0.0, 5.0, True, True, "mm"),
             "grain_strength": (0.0, 1.0, True, True),
             "fibre_length_mm": (0.0, 20.0, False, True, "mm"),
-            "fibre_width_mm": (
-                0.0,
-                lambda c: c.fibre_length_mm,
-                False,
-                True,
-                "mm (fibre_length_mm)",
-            ),
+            "fibre_width_mm": (0.0, lambda c: c.fibre_length_mm, False, True, "mm"),
             "fibre_density_per_mm2": (0.0, 100.0, False, True, "per mm^2"),
         },
     )
