@@ -197,3 +197,20 @@ def test_a_trial_step_far_off_the_page_is_a_cost_not_an_error():
     assert torch.allclose(r, r_j)
     cost_far, cost_start = (r**2).sum(1), (ps.residual(ps.x0, index) ** 2).sum(1)
     assert (cost_far > cost_start).all()  # off the page paints nothing: the solver rejects it
+
+
+def test_nodes_stay_on_the_page():
+    # x and y within the box and a tenth of its side around it, z from the paper to the
+    # deepest press: a stroke the model cannot match is otherwise cheapest painted
+    # nowhere, and an LM run on 乱 once sent one 0.8 m off the page, out of the arm's reach
+    from torchcalli.optimize import character_problems, setup
+
+    su = setup(small())
+    ps = character_problems(tc.load_character("二"), su)
+    size = su.canvas.size_mm
+    lower = ps.lower.reshape(len(ps.x0), 3, -1)
+    upper = ps.upper.reshape(len(ps.x0), 3, -1)
+    assert (lower[:, :2] == -0.1 * size).all() and (upper[:, :2] == 1.1 * size).all()
+    assert (lower[:, 2] == 0).all() and (upper[:, 2] == su.opt.z_max).all()
+    x0 = ps.x0.reshape(len(ps.x0), 3, -1)
+    assert ((x0 >= lower) & (x0 <= upper)).all()  # the medians' starts are on the page

@@ -16,7 +16,7 @@ from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import Footprint
 from torchcalli.render import render_footprint
-from torchcalli.schedule import Schedule, sample_times
+from torchcalli.schedule import Schedule
 from torchcalli.sim2real import where
 from torchcalli.sim2real.catalog import (
     CATALOG,
@@ -41,7 +41,7 @@ FIELDS = ("root", "direction", "width", "length")
 
 #: A test point of every effect, away from kinks (tau > 0, sigma > 0, no clamp active).
 TEST_POINT = {
-    "tracking_lag": {"lag_xx_s": 0.05, "lag_yx_s": 0.01, "lag_yy_s": 0.03, "lag_z_s": 0.04},
+    "tracking_lag": {"time_scale": 1.5, "damping_scale": 1.2, "feedforward": 0.3},
     "height_offset": {"height_mm": 0.4, "tilt_x": 1.0, "tilt_y": -0.5},
     "ink_depletion": {"onset_mm2": 50.0, "rate_per_100mm2": 1.0},
     "paper_bleed": {"sigma_mm": 0.6, "gain": 0.2},
@@ -198,51 +198,69 @@ def test_tracking_lag_at_zero_is_the_command():
     torch.testing.assert_close(out, cmd, atol=0, rtol=0)
 
 
-def test_tracking_lag_trails_a_straight_stroke_by_t_v():
-    lag = 0.05
-    cmd = straight(801)  # 0.1 mm a sample, pressed 2 mm all along
+def test_tracking_lag_trails_a_straight_stroke_by_the_servos_steady_state():
+    # mid-stroke at constant velocity the joints trail by (1 - a) (Kd / Kp) q_d' with
+    # Kd / Kp = (Kd0 / Kp0) rho s; the tip by J of that
+    s, rho, a = 1.5, 1.2, 0.3
+    # 160 mm at 20 mm/s: 8 s; the servo's slowest mode here decays at 2 /s (the
+    # lightly damped large joints), within 1e-5 mm after 6 s
+    cmd = straight(1601, length=160.0)
     out = get("tracking_lag").points(
-        cmd, rows("tracking_lag", {"lag_xx_s": lag, "lag_yx_s": 0.02}), written(1)
+        cmd,
+        rows("tracking_lag", {"time_scale": s, "damping_scale": rho, "feedforward": a}),
+        written(1),
     )[0]
-    # no z lag: no catch-up, sample i is where the command was, T v behind
-    v = SPEED
-    torch.testing.assert_close(out[:, 0], cmd[0, :, 0] - v * lag, atol=1e-9, rtol=0)
-    assert 100.0 - float(out[-1, 0]) == pytest.approx(v * lag)  # short of the end by v tau
-    torch.testing.assert_close(out[:, 1], cmd[0, :, 1] - v * 0.02, atol=1e-9, rtol=0)  # aside
-    torch.testing.assert_close(out[:, 2], cmd[0, :, 2], atol=1e-12, rtol=0)
+    servo = tracking_lag_module.servo_of(None)
+    velocity = torch.tensor([SPEED, 0.0, 0.0], dtype=F64)
+    lag = servo.tip @ ((1 - a) * servo.kd / servo.kp * rho * s * (servo.joints @ velocity))
+    middle = slice(1300, 1601)
+    torch.testing.assert_close(out[middle], cmd[0, middle] - lag, atol=1e-5, rtol=0)
+    assert float(lag[0]) > 1.0  # along the stroke: 2.1 mm at these settings
+    # with full feed-forward it is on the command in the middle, and behind it only
+    # after the start, where the plan's velocity jumps
+    fed = get("tracking_lag").points(
+        cmd, rows("tracking_lag", {"time_scale": s, "feedforward": 1.0}), written(1)
+    )[0]
+    torch.testing.assert_close(fed[middle], cmd[0, middle], atol=1e-5, rtol=0)
+    behind = cmd[0, :40, 0] - fed[:40, 0]  # the first 4 mm, 0.2 s
+    assert float(behind.max()) > 0.05
+    assert float(behind.min()) >= -1e-9
+
+
+def test_tracking_lag_starts_in_the_servos_steady_descent():
+    # the arm arrives moving down at the approach speed: the lagging servo presses the
+    # brush later than commanded (shallower) at the start
+    cmd = straight(401, length=40.0)
+    for lift, expect in ((10.0, "shallower"), (1e-9, "on")):
+        out = get("tracking_lag").points(
+            cmd,
+            rows("tracking_lag", {"time_scale": 1.5, "feedforward": 0.0}),
+            written(1, lift=lift),
+        )[0]
+        depth = float(out[0, 2] - cmd[0, 0, 2])
+        if expect == "shallower":
+            assert depth < -0.05
+        else:
+            assert abs(depth) < 1e-6
 
 
 def test_tracking_lag_does_not_depend_on_the_sampling():
+    theta = rows("tracking_lag", {"time_scale": 1.3, "feedforward": 0.2})
+    middle = {}
     for m in (801, 41):  # 0.1 mm and 2 mm a sample (the diagnosis: about 2 mm)
-        cmd = straight(m)
-        out = get("tracking_lag").points(cmd, rows("tracking_lag", {"lag_xx_s": 0.05}), written(1))
-        assert 60.0 - float(out[0, m // 2, 0]) == pytest.approx(SPEED * 0.05), m
+        out = get("tracking_lag").points(straight(m), theta, written(1))
+        middle[m] = out[0, m // 2]
+    torch.testing.assert_close(middle[801], middle[41], atol=1e-6, rtol=0)
 
 
-def test_tracking_lag_presses_late_and_lifts_late():
-    lag, lift = 0.05, 10.0
-    m = 401
-    s = torch.linspace(0, 1, m, dtype=F64)
-    cmd = torch.stack((20 + 40 * s, 25 + 0 * s, 3.0 - 2.5 * s), dim=1)[None]  # easing off
-    out = get("tracking_lag").points(
-        cmd, rows("tracking_lag", {"lag_z_s": lag}), written(1, lift=lift)
-    )[0]
-    t = sample_times(cmd, SPEED)[0]
-    vz = float((cmd[0, -1, 2] - cmd[0, 0, 2]) / t[-1])  # < 0: the press eases
-    end = cmd[0, -1]
-    # the stroke is followed LIFT_TAUS lags past its end, its M samples spread over that
-    stretch = tracking_lag_module.LIFT_TAUS * lag
-    grid = t * (1 + stretch / t[-1])
-    assert float(grid[-1] - t[-1]) == pytest.approx(stretch)
-    # while writing, the brush presses deeper than commanded by -T_z v_z
-    inside = grid < t[-1]
-    executed_z = np.interp(grid[inside].numpy(), t.numpy(), (cmd[0, :, 2] - lag * vz).numpy())
-    np.testing.assert_allclose(out[inside, 2].numpy(), executed_z, atol=1e-6)
-    # past the end it stands in the plane and rises T_z behind the command's lift:
-    # at the last sample, 1.5 T_z after the end, it is 0.5 T_z of the lift above the end
-    torch.testing.assert_close(out[-1, :2], end[:2], atol=1e-12, rtol=0)
-    assert float(out[-1, 2]) == pytest.approx(float(end[2]) - lift * 0.5 * lag)
-    assert float(out[:, 2].max()) > float(cmd[0, :, 2].max())  # pressed harder than planned
+def test_tracking_lag_rows_are_independent():
+    cmd = three_strokes()
+    theta = rows("tracking_lag", {"time_scale": 1.2}, {}, {"time_scale": 0.7, "damping_scale": 2.0})
+    batch = get("tracking_lag").points(cmd, theta, written(3))
+    for i in range(3):
+        one = get("tracking_lag").points(cmd[i : i + 1], theta[i : i + 1], written(1))
+        torch.testing.assert_close(batch[i], one[0], atol=1e-12, rtol=0)
+    torch.testing.assert_close(batch[1], cmd[1], atol=0, rtol=0)  # the identity row
 
 
 # --------------------------------------------------------------------------- height_offset
@@ -680,7 +698,7 @@ def test_effect_brush_jacobian_equals_finite_differences(brush):
 
 def test_save_load_round_trip(tmp_path):
     effects = [
-        (get("tracking_lag"), values("tracking_lag", lag_xx_s=0.0123456789)),
+        (get("tracking_lag"), values("tracking_lag", time_scale=0.0123456789)),
         (get("width_scale"), values("width_scale", scale=1.2)),
         (get("paper_bleed"), values("paper_bleed", sigma_mm=1e-7, gain=0.3)),
         (get("registration"), values("registration", rotation_deg=-2.5, scale=0.97)),
@@ -740,11 +758,11 @@ def test_fitted_effects_refuses_malformed_params(params):
         ("effects:\n- name: ink_bleed\n", r"unknown effect 'ink_bleed'"),
         ("effects:\n- name: tracking_lag\n  params: {tau: 0.1}\n", r"no parameter 'tau'"),
         (
-            "effects:\n- name: tracking_lag\n  params: {lag_z_s: 0.9}\n",
-            r"lag_z_s = 0\.9 is outside",
+            "effects:\n- name: tracking_lag\n  params: {time_scale: 9}\n",
+            r"time_scale = 9 is outside",
         ),
         (
-            "effects:\n- name: tracking_lag\n  params: {lag_z_s: fast}\n",
+            "effects:\n- name: tracking_lag\n  params: {time_scale: fast}\n",
             r"must be a number, got 'fast'",
         ),
         ("effects: [name: {\n", r"is not valid YAML"),

@@ -75,26 +75,51 @@ def test_calibration_is_height_offset_near_the_true_height(run):
     assert d.report["chosen"]["heldout_shrink"] >= 0.5
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limitation: the catalog's lag (the path trailing by T v) explains a "
-    "quarter to a half of the twin arm's gap on 思 and 爱, but on most characters the "
-    "arm's overshoot and configuration-dependent lag are better fitted by paper_bleed or "
-    "left unexplained (here on 大: unexplained; 1 of 5 arm trials in the validation)",
-)
 def test_lagging_arm_is_tracking_lag(run):
-    # the validation's softer servo: gains halved, little velocity feed-forward, so
-    # each joint trails its plan by about (1 - 0.24) (Kd / Kp) v (0.09 s on joints 1-4)
+    # the validation's softer servo: gains halved (Kd by sqrt(1/2), the same damping
+    # ratio), little velocity feed-forward: time_scale sqrt(2), damping_scale 1
     world = twin(arm={"velocity_feedforward": 0.24, "max_tracking_error_mm": 40.0})
     world.arm.position_gain = [0.5 * g for g in world.arm.position_gain]
     world.arm.velocity_gain = [0.5**0.5 * g for g in world.arm.velocity_gain]
     d = diagnosed(run, world)
     assert d.report["verdict"]["primary"] == "tracking_lag"
-    lag = d.report["chosen"]["params"]["tracking_lag"]
-    # the executed path trails the command (a lag, not a lead), by a few hundredths of
-    # a second: the same order as the joints' own lag
-    assert 0.01 < (lag["lag_xx_s"] + lag["lag_yy_s"]) / 2 < 0.2
-    assert d.report["chosen"]["heldout_shrink"] >= 0.2
+    servo = d.report["chosen"]["params"]["tracking_lag"]
+    # measured on 大: 1.33 and 0.38; a stiffer servo with more feed-forward trades
+    # against a softer one with less
+    assert servo["time_scale"] == pytest.approx(2**0.5, rel=0.15)
+    assert servo["feedforward"] == pytest.approx(0.24, abs=0.2)
+    assert d.report["chosen"]["heldout_shrink"] >= 0.5
+
+
+def test_a_close_call_is_decided_on_a_finer_raster(run):
+    # a sheet 1 mm low narrows the marks; at 128 px width_scale and height_offset
+    # explain it alike (scores within close_call), so the two are refitted at 256 px
+    cfg = DiagnoseConfig()
+    result, app_cfg = run
+    scan = write_twin(result, twin(calibration={"height_mm": -1.0}), app_cfg, seed=0)
+    observed = observed_ink(scan.observed)
+    d = diagnose(result, app_cfg, observed, cfg)
+
+    def score(name: str, shrink: float) -> float:  # the held-out gap is the same for both
+        return (1.0 - shrink) * (1.0 + cfg.param_penalty * len(CATALOG[name].params))
+
+    coarse = sorted(d.report["effects"], key=lambda e: score(e["name"], e["heldout_shrink"]))
+    close = d.report["close_call"]
+    assert close is not None
+    assert [c["effects"] for c in close] == [[coarse[0]["name"]], [coarse[1]["name"]]]
+    assert {coarse[0]["name"], coarse[1]["name"]} == {"width_scale", "height_offset"}
+    finer = min(close, key=lambda c: score(c["effects"][0], c["heldout_shrink"]))
+    assert d.report["verdict"]["primary"] == finer["effects"][0]
+    # a finer fit differs from the coarse one: it was fitted anew
+    assert all(
+        c["heldout_shrink"]
+        != next(e for e in coarse if e["name"] == c["effects"][0])["heldout_shrink"]
+        for c in close
+    )
+    # close_call = 1: the coarse fit decides alone
+    alone = diagnose(result, app_cfg, observed, DiagnoseConfig(close_call=1.0))
+    assert alone.report["close_call"] is None
+    assert alone.report["verdict"]["primary"] == coarse[0]["name"]
 
 
 def test_ink_running_dry_is_ink_depletion(run):
@@ -288,3 +313,12 @@ def _other_character(folder):
     path = folder / "other.png"
     cv2.imwrite(str(path), scan.observed.numpy())
     return path
+
+
+@pytest.mark.parametrize(
+    "setting, value",
+    [("pixels", 16), ("folds", 1), ("min_shrink", 1.0), ("close_call", 0.5), ("prior", -1.0)],
+)
+def test_impossible_diagnosis_settings_raise(setting, value):
+    with pytest.raises(TorchcalliError, match=setting):
+        DiagnoseConfig(**{setting: value}).check()

@@ -185,6 +185,30 @@ def test_feedforward_controller_overruns_a_fast_stroke_end():
     assert overrun[80.0] > 2 * overrun[20.0]  # ~2.5 mm
 
 
+@pytest.mark.parametrize("lagging", [False, True])
+@pytest.mark.parametrize("speed", [20.0, 80.0])
+def test_catalog_tracking_lag_predicts_the_simulated_arm(speed, lagging):
+    """The diagnosis' model of the arm, at the nominal servo and the controller's
+    feed-forward, puts the tip where the simulated arm does: the linear joint servo at
+    the box centre leaves a few percent of the tip's miss."""
+    from torchcalli.sim2real.catalog import Written, get
+
+    commanded, achieved, _, _ = _written("L", speed, lagging)
+    stroke = torch.from_numpy(commanded)[None]
+    np.testing.assert_allclose(commanded, _l_stroke().numpy(), atol=1e-9)
+    cfg = RobotConfig(motion=MotionConfig(step_mm=1.0, safe_height_mm=10.0))
+    written = Written(speed, torch.zeros(1, dtype=torch.float64), 120.0, 10.0, cfg)
+    feedforward = LAGGING.velocity_feedforward if lagging else ArmConfig().velocity_feedforward
+    theta = torch.tensor([[1.0, 1.0, feedforward]], dtype=torch.float64)
+    predicted = get("tracking_lag").points(stroke, theta, written)[0].numpy()
+    off = np.linalg.norm(achieved - commanded, axis=-1).mean()
+    miss = np.linalg.norm(achieved - predicted, axis=-1).mean()
+    # measured: the command 0.10, 1.36, 1.34 and 5.8 mm off (feed-forward and lagging at
+    # 20 mm/s, then at 80), the model 0.004, 0.020, 0.061 and 0.075 mm
+    assert off > 0.05
+    assert miss < 0.1 * off, (off, miss)
+
+
 def test_stiff_gains_follow_the_plan():
     """As the joint servo stiffens the achieved tip converges to the plan: the simulation,
     the joint mapping, the brush tool and the paper frame agree with the planner's."""

@@ -84,7 +84,7 @@ def setup(cfg) -> Setup:
         effects = tuple(load_effects(app.sim2real.effects))
         speed = app.schedule.write_speed_mm_s
         lift = app.robot.motion.approach_speed_mm_s
-        brush = EffectBrush(brush, list(effects), speed, app.canvas.size_mm, lift)
+        brush = EffectBrush(brush, list(effects), speed, app.canvas.size_mm, lift, app.robot)
     return Setup(
         app=app,
         opt=opt,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -75,11 +74,20 @@ def build_problems(
     )
 
 
-def bounds(prob: Problems, opt: OptimizeConfig) -> tuple[Tensor, Tensor, Tensor]:
+#: How far beyond the character box a node may go, as a share of the box's side: a
+#: stroke's marks reach the box from there, farther out they paint nothing it sees.
+PAGE_MARGIN = 0.1
+
+
+def bounds(prob: Problems, opt: OptimizeConfig, size_mm: float) -> tuple[Tensor, Tensor, Tensor]:
+    """(lower, upper, active) (B, P): x and y on the page, the box of side ``size_mm``
+    and :data:`PAGE_MARGIN` around it (without, a stroke the model cannot match is
+    cheapest painted nowhere: an LM run on 乱 with running-dry ink sent one 0.8 m off,
+    out of the arm's reach); z between the paper and the deepest press."""
     b, p = prob.x0.shape
     n1 = p // 3
-    lower = torch.full((b, 3, n1), -math.inf, device=prob.x0.device)
-    upper = torch.full((b, 3, n1), math.inf, device=prob.x0.device)
+    lower = torch.full((b, 3, n1), -PAGE_MARGIN * size_mm, device=prob.x0.device)
+    upper = torch.full((b, 3, n1), (1 + PAGE_MARGIN) * size_mm, device=prob.x0.device)
     lower[:, 2] = 0.0  # the brush stays on or above the paper at the nodes
     upper[:, 2] = opt.z_max  # no deeper than the deepest calibrated press
     active = prob.batch.mask[:, None, :].expand(b, 3, n1)
@@ -95,7 +103,7 @@ class ProblemSet:
             residuals, pixel differences then sqrt(beta_k) z_k.
         jacobian: jacobian(x, index) -> (r (b, R), J (b, R, P)), the fast path.
         x0: (B, P) initial node values, flattened (B, 3, Nmax+1).
-        lower, upper: (B, P) box bounds (z in [0, z_max]; x, y free).
+        lower, upper: (B, P) box bounds (:func:`bounds`).
         active: (B, P) bool, False at padded nodes.
         stroke, order: (B,) long, which stroke and order each problem is.
     """
@@ -112,7 +120,7 @@ class ProblemSet:
 
 def problem_set(prob: Problems, su: Setup) -> ProblemSet:
     residual, jacobian = objective(prob, su.brush, su.canvas, su.splat)
-    lower, upper, active = bounds(prob, su.opt)
+    lower, upper, active = bounds(prob, su.opt, su.canvas.size_mm)
     return ProblemSet(residual, jacobian, prob.x0, lower, upper, active, prob.stroke, prob.order)
 
 

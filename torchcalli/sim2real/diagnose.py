@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import cv2
@@ -61,6 +62,13 @@ class DiagnoseConfig:
             writing without an effect, through a noisy scan, overlaps 0.992-0.994 (the
             50 embedded characters, and the validation's seeds 2 and 3); the faintest
             paper bleed of those seeds 0.971-0.979.
+        close_call: when the runner-up single effect scores within this factor of the
+            best, the two are fitted again on a raster twice as fine and that fit
+            decides (1: never): a sheet 0.5-0.9 mm high and a 0.35 mm bleed both
+            widen the strokes by a fraction of a 0.94 mm pixel; at 128 px the bleed
+            shrank the held-out gap more (93 % against the sheet's 85 % on 山,
+            validation seed 7: scores 2.2x apart), at 256 px the sheet (98 % against
+            96 %).
         prior: weight of the weak prior (theta - identity) / scale of each parameter.
         candidates: the catalog effects tried (empty: all).
         max_iters: LM iterations per round.
@@ -74,6 +82,7 @@ class DiagnoseConfig:
     param_penalty: float = 0.05
     max_effects: int = 3
     none_iou: float = 0.985
+    close_call: float = 2.5
     prior: float = 1.0
     candidates: list[str] = field(default_factory=list)
     max_iters: int = 15
@@ -89,6 +98,8 @@ class DiagnoseConfig:
                 raise TorchcalliError(
                     f"diagnose.{name} must be in [0, 1), got {getattr(self, name)}"
                 )
+        if self.close_call < 1:
+            raise TorchcalliError(f"diagnose.close_call must be >= 1, got {self.close_call}")
         if self.region_mm <= 0 or self.param_penalty < 0 or self.prior < 0 or self.max_iters < 1:
             raise TorchcalliError(
                 "diagnose.region_mm must be > 0, param_penalty and prior >= 0, max_iters >= 1"
@@ -289,7 +300,12 @@ def fit_hypotheses(
 
 
 def select_effects(
-    scene: Scene, observed: Tensor, regions: Tensor, iou_registered: float, cfg: DiagnoseConfig
+    scene: Scene,
+    observed: Tensor,
+    regions: Tensor,
+    iou_registered: float,
+    cfg: DiagnoseConfig,
+    finer: Callable[[], tuple[Scene, Tensor, Tensor]] | None = None,
 ) -> dict:
     """Greedy selection of the effects that explain the gap, and the verdict.
 
@@ -299,9 +315,12 @@ def select_effects(
         regions: (S, H, W) bool pixels each stroke owns.
         iou_registered: IoU of the registered scan with the simulation (eval raster).
         cfg: the diagnosis settings.
+        finer: () -> (scene, observed, regions) on a raster twice as fine, for a close
+            call between the two best single effects (None: no second look).
     Returns:
         ``{"verdict", "candidates": [Fit of each single effect], "rounds": [...],
-        "chosen": Fit or None, "held_out": bool, "time_s"}``.
+        "close_call": the finer fits' dicts or None, "chosen": Fit or None,
+        "held_out": bool, "time_s"}``.
     """
     cfg.check()
     t0 = time.perf_counter()
@@ -309,7 +328,23 @@ def select_effects(
     names = list(cfg.candidates) or list(CATALOG)
     singles = fit_hypotheses(scene, observed, [(n,) for n in names], folds, cfg)
     rounds = [[_fit_dict(f) for f in singles]]
-    best = min(singles, key=lambda f: f.score(cfg.param_penalty))
+    ranked = sorted(singles, key=lambda f: f.score(cfg.param_penalty))
+    best = ranked[0]
+    close = None
+    if (
+        finer is not None
+        and len(ranked) > 1
+        and min(ranked[0].shrink, ranked[1].shrink) >= cfg.min_shrink
+        and ranked[1].score(cfg.param_penalty) <= cfg.close_call * best.score(cfg.param_penalty)
+        and iou_registered < cfg.none_iou
+    ):
+        fine_scene, fine_observed, fine_regions = finer()
+        pair = [f.effects for f in ranked[:2]]
+        fine = fit_hypotheses(
+            fine_scene, fine_observed, pair, fold_masks(fine_regions, cfg.folds), cfg
+        )
+        close = [_fit_dict(f) for f in fine]
+        best = ranked[int(fine[1].score(cfg.param_penalty) < fine[0].score(cfg.param_penalty))]
     chosen = None
     within_noise = iou_registered >= cfg.none_iou
     if best.shrink >= cfg.min_shrink and not within_noise:
@@ -343,6 +378,7 @@ def select_effects(
         "verdict": verdict,
         "candidates": singles,
         "rounds": rounds,
+        "close_call": close,
         "chosen": chosen,
         "held_out": regions.shape[0] > 1,
         "time_s": time.perf_counter() - t0,

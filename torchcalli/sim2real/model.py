@@ -20,6 +20,7 @@ from torch import Tensor
 from torchcalli.canvas import Canvas
 from torchcalli.footprint import Footprint
 from torchcalli.render import SplatConfig, render_footprint
+from torchcalli.robot.config import RobotConfig
 from torchcalli.schedule import Schedule
 from torchcalli.sim2real.catalog import CATALOG, Effect, Written
 from torchcalli.simulate import simulate
@@ -82,6 +83,8 @@ class Scene:
         brush: the run's brush object.
         canvas: the diagnosis raster.
         splat: rasteriser settings.
+        lift_speed_mm_s: the program's approach speed, onto the paper and off it.
+        robot: the workcell that writes (None: the default Panda).
     """
 
     trajectory: Tensor
@@ -90,6 +93,7 @@ class Scene:
     canvas: Canvas
     splat: SplatConfig | None = None
     lift_speed_mm_s: float = 10.0
+    robot: RobotConfig | None = None
 
     @functools.cached_property
     def identity_marks(self) -> Footprint:
@@ -174,6 +178,7 @@ def _strokes(scene: Scene, layout: Layout, theta: Tensor, stroke: Tensor, moved:
         torch.zeros(len(stroke), dtype=theta.dtype),  # every stroke freshly dipped: above
         scene.canvas.size_mm,
         scene.lift_speed_mm_s,
+        scene.robot,
     )
     for effect, sl in zip(layout.effects, layout.slices, strict=True):
         if effect.stage == "points":

@@ -98,10 +98,17 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
     # every sample of the run's trajectory: with fewer, the marks of a lighter press
     # no longer blend, and the fit makes up for the gaps with the effects' parameters
     lift = float(app.robot.motion.approach_speed_mm_s)
-    scene = Scene(traj, schedule, brush, canvas, app.splat, lift)
+    scene = Scene(traj, schedule, brush, canvas, app.splat, lift, app.robot)
     regions = stroke_regions(scene.identity_strokes, canvas, cfg.region_mm)
     small = torch.from_numpy(where.resample(aligned, canvas.pixels))
-    chosen = select_effects(scene, small, regions, gap["character"]["iou"], cfg)
+
+    def finer():
+        fine = Canvas(size_mm=size_mm, pixels=min(2 * int(cfg.pixels), 1024))
+        fine_scene = Scene(traj, schedule, brush, fine, app.splat, lift, app.robot)
+        regions = stroke_regions(fine_scene.identity_strokes, fine, cfg.region_mm)
+        return fine_scene, torch.from_numpy(where.resample(aligned, fine.pixels)), regions
+
+    chosen = select_effects(scene, small, regions, gap["character"]["iou"], cfg, finer)
     layout = Layout.of()
     theta = layout.column("identity").clone()
     effects = []
@@ -149,6 +156,13 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
             "heldout_shrink": chosen["chosen"].shrink,
             "iou_after": chosen["chosen"].iou_after,
         },
+        # the two best single effects refitted on the finer raster when they scored close
+        "close_call": None
+        if chosen["close_call"] is None
+        else [
+            {"effects": f["effects"], "heldout_shrink": f["heldout_shrink"], "params": f["params"]}
+            for f in chosen["close_call"]
+        ],
         "held_out": chosen["held_out"],
         "where": [
             {k: st[k] for k in ("index", "iou", "missing_fraction", "extra_fraction", "parts")}

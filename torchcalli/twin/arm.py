@@ -56,6 +56,7 @@ __all__ = [
     "ArmConfig",
     "ArmRun",
     "execute",
+    "mass_matrix",
     "validate",
 ]
 
@@ -421,6 +422,13 @@ class _Arm:
             step(physicsClientId=cid)
         return out
 
+    def mass(self, q: np.ndarray) -> np.ndarray:
+        """(J, J) kg m^2, the arm's joint-space inertia matrix at ``q`` (J,) rad, the
+        fingers at their held angles (pybullet's composite rigid body algorithm)."""
+        full = self.full(np.asarray(q, dtype=np.float64).tolist())
+        mass = np.asarray(self.p.calculateMassMatrix(self.body, full, physicsClientId=self.cid))
+        return mass[np.ix_(self.slots, self.slots)]
+
     def angles(self) -> list[float]:
         """(J,) rad, the arm's joint angles now."""
         return [s[0] for s in self.p.getJointStates(self.body, self.arm, physicsClientId=self.cid)]
@@ -434,8 +442,7 @@ class _Arm:
         """
         p, cid, body = self.p, self.cid, self.body
         qf = self.full(q.tolist())
-        mass = np.asarray(p.calculateMassMatrix(body, qf, physicsClientId=cid))
-        mass = mass[np.ix_(self.slots, self.slots)]
+        mass = self.mass(q)
         velocity_high, position_high = _sampled_pd_unstable(kp, kd, mass, 1.0 / cfg.step_hz)
         zeros = [0.0] * len(qf)
         gravity = np.asarray(
@@ -455,6 +462,17 @@ class _Arm:
 
     def close(self) -> None:
         self.p.disconnect(physicsClientId=self.cid)
+
+
+def mass_matrix(model: RobotModel, q: np.ndarray) -> np.ndarray:
+    """(J, J) kg m^2, the joint-space inertia matrix of ``model``'s URDF at joint angles
+    ``q`` (J,) rad, as the simulated arm has it (fingers holding the brush)."""
+    arm = _Arm(model)
+    try:
+        arm.setup(np.asarray(q, dtype=np.float64), ArmConfig())
+        return arm.mass(q)
+    finally:
+        arm.close()
 
 
 def _where(traj: JointTrajectory, k: int) -> str:

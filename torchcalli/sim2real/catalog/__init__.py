@@ -31,6 +31,7 @@ from torch import Tensor
 
 from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.footprint import Footprint
+from torchcalli.robot.config import RobotConfig
 
 __all__ = [
     "CATALOG",
@@ -80,14 +81,16 @@ class Written:
         carried_mm2: (N,) mm^2 of paper inked since the last dip before each stroke
             (0 for a freshly dipped stroke).
         size_mm: side of the character box.
-        lift_speed_mm_s: how fast the program lifts the brush after a stroke's last
-            sample (the robot's approach speed).
+        lift_speed_mm_s: how fast the program lowers the brush onto a stroke's first
+            sample and lifts it after the last (the robot's approach speed).
+        robot: the workcell that writes (None: the default Panda), for effects of the arm.
     """
 
     speed_mm_s: float
     carried_mm2: Tensor
     size_mm: float
     lift_speed_mm_s: float = 10.0
+    robot: RobotConfig | None = None
 
 
 class Effect:
@@ -110,6 +113,10 @@ class Effect:
     def image(self, ink: Tensor, theta: Tensor, mm_per_px: float) -> Tensor:
         """(B, H, W) character ink -> the observed; theta (B, k)."""
         raise NotImplementedError
+
+    def prepare(self, robot: RobotConfig | None) -> None:
+        """Compute once what the effect needs of the workcell ``robot``, before it runs
+        (inside the optimiser's ``jvp`` it cannot build models); default: nothing."""
 
     def compensate_reference(self, reference: Tensor, values: Tensor, mm_per_px: float) -> Tensor:
         """The reference (S, H, W) the optimiser should aim for so that, once the
@@ -237,6 +244,7 @@ class EffectBrush:
         speed_mm_s: float,
         size_mm: float,
         lift_speed_mm_s: float = 10.0,
+        robot: RobotConfig | None = None,
     ):
         self.brush = brush
         self.kind = brush.kind
@@ -244,6 +252,9 @@ class EffectBrush:
         self.speed_mm_s = float(speed_mm_s)
         self.size_mm = float(size_mm)
         self.lift_speed_mm_s = float(lift_speed_mm_s)
+        self.robot = robot
+        for effect, _ in self.effects:
+            effect.prepare(robot)
 
     def initial_state(self, points: Tensor) -> Tensor:
         return self.brush.initial_state(points)
@@ -251,7 +262,7 @@ class EffectBrush:
     def footprints(self, points: Tensor, init_state: Tensor | None = None):
         n = points.shape[0]
         zero = torch.zeros(n, dtype=points.dtype, device=points.device)
-        written = Written(self.speed_mm_s, zero, self.size_mm, self.lift_speed_mm_s)
+        written = Written(self.speed_mm_s, zero, self.size_mm, self.lift_speed_mm_s, self.robot)
 
         def rows(values: Tensor) -> Tensor:
             return values.to(points)[None].expand(n, -1)

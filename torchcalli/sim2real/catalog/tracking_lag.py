@@ -1,55 +1,103 @@
 """``tracking_lag``: the executed path lags the commanded one.
 
-A servo that follows a smooth command x(t) without full velocity feed-forward
-trails it by a lag proportional to the velocity: to first order in the servo's
-time constants the executed path is y = x - T dx/dt, the steady-state error of
-a type-1 loop. A joint-space controller lags each joint by its own time constant,
-so near the tip T is a matrix: in the paper plane a full 2 x 2 (the joints' lags
-mixed by the arm's Jacobian: anisotropic, and a turn where the axes do not line
-up with the joints), and along z one more lag, which presses the brush late when
-a stroke deepens and keeps it pressed when it eases: a stroke whose command lifts
-off at its end still presses T_z v_z there. After the last sample the program
-lifts the brush straight up at the lift speed; the lagging brush presses on for
-about T_z, catching up with the stroke's end meanwhile, so the executed stroke is
-followed that much longer (its M samples spread over the stroke and the catch-up).
-The velocity is that of the schedule (the sample times of the 3-D arc length at
-the writing speed). At T = 0 the executed path is the command.
+The arm's joints follow their plan through a servo: a real Panda runs a joint PD
+law (libfranka's joint impedance gains, gravity and Coriolis compensated), which
+needs an error to produce torque, and its links have inertia. With e = q_d - q
+the joint error obeys
 
-Why the steady-state form and not a first-order filter: the arm is already moving
-when a stroke starts (it descends along the approach), so a filter started at rest
-on the first sample misses the lag there; and the form is linear in T, which the
-fit converges on from anywhere. What it leaves is the arm's configuration
-dependence and overshoot.
+    M e'' + Kd e' + Kp e = M q_d'' + (1 - a) Kd q_d'
+
+where a is the share of the plan's velocity fed forward: the error is driven by
+the plan's accelerations (the stroke's start, end and turns: the tip overshoots
+them) and, without full feed-forward, by its velocity (the tip trails by about
+(1 - a) (Kd / Kp) v and cuts corners). The brush tip misses the command by
+J e. The effect runs this linear system on the commanded path, linearised at the
+character box's centre: J, the joint velocity of a tip velocity (the inverse of
+the 6-D Jacobian, orientation held) and the URDF's inertia matrix M there
+(pybullet's, the same URDF the robot module plans with). Its three parameters
+scale the nominal servo: ``time_scale`` s stretches its time constants
+(Kp = Kp0 / s^2, Kd = Kd0 rho / s: s = 0 is a perfect servo, the identity),
+``damping_scale`` rho its damping ratio, ``feedforward`` is a. What it leaves:
+the configuration dependence of J and M across the box, torque limits and
+friction. On two twin trials (seed 4: 石 and 雨, servo gains 0.66x and 0.54x)
+it puts the tip within 0.03 and 0.05 mm of the simulated arm's on average,
+where the command is 1.3 and 1.8 mm off.
+
+Each stroke starts in the servo's steady state of the program's descent (straight
+down at the approach speed, ``Written.lift_speed_mm_s``); the command between
+samples is linear in time (the program's), sampled every :data:`STEP_S` for the
+exact discretisation of the servo (matrix exponential, velocity held over a step).
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import torch
 
+from torchcalli.robot.config import RobotConfig
 from torchcalli.schedule import sample_times
 from torchcalli.sim2real.catalog import Effect, Param, Written, register
 
-#: Samples of the lift appended to each stroke.
-LIFT_SAMPLES = 8
-#: The stroke is followed this many z lags past its last sample.
-LIFT_TAUS = 1.5
+#: Time step of the servo's discretisation, s (the twin's path is matched to 0.03 mm
+#: at 2 to 20 ms alike: the command is linear between samples ~50 ms apart).
+STEP_S = 0.01
 
 
-def velocity(points: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """(N, M, 3) mm at times t (N, M) s -> (N, M, 3) mm/s: central differences inside,
-    one-sided at the ends."""
-    if points.shape[1] < 2:
-        return torch.zeros_like(points)
-    ahead = torch.cat((points[:, 1:], points[:, -1:]), dim=1)
-    behind = torch.cat((points[:, :1], points[:, :-1]), dim=1)
-    t_ahead = torch.cat((t[:, 1:], t[:, -1:]), dim=1)
-    t_behind = torch.cat((t[:, :1], t[:, :-1]), dim=1)
-    return (ahead - behind) / (t_ahead - t_behind).clamp_min(1e-9)[..., None]
+@dataclass(frozen=True, eq=False)
+class Servo:
+    """The arm's joint servo linearised at one configuration, in the paper frame.
+
+    Attributes:
+        tip: (3, J) mm/rad, a joint error -> the tip's error.
+        joints: (J, 3) rad/mm, a tip velocity -> the joint velocity (orientation held).
+        mass: (J, J) kg m^2, the joint-space inertia matrix.
+        kp, kd: (J,) the nominal gains, Nm/rad and Nm s/rad.
+    """
+
+    tip: torch.Tensor
+    joints: torch.Tensor
+    mass: torch.Tensor
+    kp: torch.Tensor
+    kd: torch.Tensor
+
+
+_SERVOS: dict[str, Servo] = {}
+
+
+def servo_of(robot: RobotConfig | None) -> Servo:
+    """The nominal servo of the workcell ``robot`` (None: the default Panda) at the
+    centre of its character box, just on the paper; computed once per setting."""
+    from torchcalli.robot.ik import solve_ik
+    from torchcalli.robot.program import brush_rotation, paper_pose, paper_to_base
+    from torchcalli.robot.urdf import load_robot
+    from torchcalli.twin.arm import FRANKA_KD_NMS_RAD, FRANKA_KP_NM_RAD, mass_matrix
+
+    robot = RobotConfig() if robot is None else robot
+    key = repr(robot)
+    if key not in _SERVOS:
+        model = load_robot(robot)
+        pose = paper_pose(robot.paper)
+        half = robot.paper.size_mm / 2
+        centre = paper_to_base(torch.tensor([[half, half, 0.0]], dtype=torch.float64), pose)
+        rotation = brush_rotation(pose, float(robot.brush.yaw_rad))
+        q = solve_ik(model, centre, rotation, robot.ik).q[0]
+        jac = model.chain.jacobian(q[None])[0]  # (6, J) base frame, m/rad and rad/rad
+        r = pose[:3, :3]
+        _SERVOS[key] = Servo(
+            tip=(r.T @ jac[:3]) * 1000.0,
+            joints=torch.linalg.pinv(jac)[:, :3] @ r / 1000.0,
+            mass=torch.from_numpy(mass_matrix(model, q.numpy())),
+            kp=torch.tensor(FRANKA_KP_NM_RAD, dtype=torch.float64),
+            kd=torch.tensor(FRANKA_KD_NMS_RAD, dtype=torch.float64),
+        )
+    return _SERVOS[key]
 
 
 def _interp(t: torch.Tensor, y: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
     """(N, K, 3) samples at times t (N, K) -> (N, m, 3) at times grid (N, m), linearly;
-    a grid time on a knot gives that knot's sample (the first of equal knots)."""
+    held at the ends."""
     n, k = t.shape
     m = grid.shape[1]
     idx = torch.searchsorted(t.detach().contiguous(), grid.detach().contiguous())
@@ -61,35 +109,69 @@ def _interp(t: torch.Tensor, y: torch.Tensor, grid: torch.Tensor) -> torch.Tenso
     return y0 + w * (y1 - y0)
 
 
+def executed(points: torch.Tensor, theta: torch.Tensor, written: Written) -> torch.Tensor:
+    """(N, M, 3) commanded strokes -> where the servoed tip is at their sample times;
+    theta (N, 3) = (time_scale > 0, damping_scale, feedforward)."""
+    n, m, _ = points.shape
+    servo = servo_of(written.robot)
+    tip, to_joints, mass = (v.to(points) for v in (servo.tip, servo.joints, servo.mass))
+    j = mass.shape[0]
+    scale = theta[:, 0].clamp_min(1e-3)
+    kp = servo.kp.to(points)[None] / scale[:, None] ** 2  # (N, J)
+    kd = servo.kd.to(points)[None] * (theta[:, 1] / scale)[:, None]
+    lag = 1.0 - theta[:, 2]
+    # the state (e, e'): e'' = -M^-1 Kp e - M^-1 Kd e' + (1 - a) M^-1 Kd q_d', exactly
+    # discretised over a step with q_d' held (Van Loan's block exponential)
+    inverse = torch.linalg.inv(mass)
+    system = points.new_zeros(n, 3 * j, 3 * j)
+    system[:, :j, j : 2 * j] = torch.eye(j, dtype=points.dtype)
+    system[:, j : 2 * j, :j] = -inverse[None] * kp[:, None, :]
+    system[:, j : 2 * j, j : 2 * j] = -inverse[None] * kd[:, None, :]
+    system[:, j : 2 * j, 2 * j :] = torch.eye(j, dtype=points.dtype)
+    block = torch.linalg.matrix_exp(system * STEP_S)
+    step, gain = block[:, : 2 * j, : 2 * j], block[:, : 2 * j, 2 * j :]
+    drive = gain @ (inverse[None] * (kd * lag[:, None])[:, None, :])  # (N, 2J, J) per q_d'
+
+    t = sample_times(points, written.speed_mm_s)  # (N, M) s
+    count = int(math.ceil(float(t[:, -1].max()) / STEP_S)) + 1
+    grid = torch.arange(count, dtype=points.dtype) * STEP_S
+    command = _interp(t, points, grid[None].expand(n, count))  # (N, G, 3)
+    descent = points.new_tensor([0.0, 0.0, written.lift_speed_mm_s]) @ to_joints.T  # (J,)
+    velocity = torch.cat(
+        (descent.expand(n, 1, j), ((command[:, 1:] - command[:, :-1]) / STEP_S) @ to_joints.T),
+        dim=1,
+    )  # (N, G, J): the descent, then each step's
+    kick = torch.cat((torch.zeros_like(velocity[:, 1:]), velocity[:, 1:] - velocity[:, :-1]), -1)
+    forcing = torch.einsum("nij,ngj->ngi", drive, velocity[:, 1:])  # (N, G-1, 2J)
+    # the descent's steady state: e = (1 - a) Kd / Kp q_d', e' = 0
+    state = torch.cat(((kd / kp) * lag[:, None] * descent, torch.zeros_like(kp)), dim=1)
+    errors = [state[:, :j]]
+    for k in range(count - 1):
+        state = torch.einsum("nij,nj->ni", step, state + kick[:, k]) + forcing[:, k]
+        errors.append(state[:, :j])
+    tip_error = torch.stack(errors, dim=1) @ tip.T  # (N, G, 3) mm
+    return _interp(grid[None].expand(n, count), command - tip_error, t)
+
+
 @register
 class TrackingLag(Effect):
     name = "tracking_lag"
     stage = "points"
-    doc = "the executed path trails the command by T v (T: 2 x 2 in the plane and a z lag, s)"
+    doc = "the arm's joint servo is slower (time_scale), less damped or fed forward less"
+    # wide scales: a weak prior on the servo (a ninth of the diagnosis' weight); at the
+    # others' scales it held time_scale near 0.8-0.9 on 心, three dots and a hook,
+    # where the twin's servo was 1.22-1.36 (validation seed 6)
     params = (
-        Param("lag_xx_s", 0.0, 0.03, -0.1, 0.5, 0.05, "s"),
-        Param("lag_xy_s", 0.0, 0.0, -0.3, 0.3, 0.05, "s"),
-        Param("lag_yx_s", 0.0, 0.0, -0.3, 0.3, 0.05, "s"),
-        Param("lag_yy_s", 0.0, 0.03, -0.1, 0.5, 0.05, "s"),
-        Param("lag_z_s", 0.0, 0.03, -0.1, 0.5, 0.05, "s"),
+        Param("time_scale", 0.0, 1.0, 0.0, 4.0, 3.0, "x nominal"),
+        Param("damping_scale", 1.0, 1.0, 0.25, 4.0, 1.5, "x nominal"),
+        Param("feedforward", 1.0, 0.5, 0.0, 1.0, 1.5),
     )
 
+    def prepare(self, robot):
+        servo_of(robot)
+
     def points(self, points, theta, written: Written):
-        n, m, _ = points.shape
-        t = sample_times(points, written.speed_mm_s)
-        vx, vy, vz = velocity(points, t).unbind(-1)
-        lag = theta[:, :, None]  # (N, 5, 1) s
-        dx = lag[:, 0] * vx + lag[:, 1] * vy
-        dy = lag[:, 2] * vx + lag[:, 3] * vy
-        written_path = points - torch.stack((dx, dy, lag[:, 4] * vz), dim=-1)
-        # the lift: the command rises from the last sample at the lift speed, the
-        # brush follows T_z later; in the plane it stands, so the brush catches up
-        extra = LIFT_TAUS * lag[:, 4].clamp_min(0)  # (N, 1) s
-        s = torch.linspace(0, 1, LIFT_SAMPLES + 1, dtype=points.dtype)[None, 1:] * extra
-        lift = points[:, -1:].expand(n, LIFT_SAMPLES, 3)
-        rise = written.lift_speed_mm_s * (s - lag[:, 4])
-        lift = torch.cat((lift[..., :2], lift[..., 2:] - rise[..., None]), dim=-1)
-        times = torch.cat((t, t[:, -1:] + s), dim=1)
-        path = torch.cat((written_path, lift), dim=1)
-        stretch = extra / t[:, -1:].clamp_min(1e-9)
-        return _interp(times, path, t * (1.0 + stretch))
+        on = (theta[:, 0] > 0).nonzero().flatten()
+        if len(on) == 0:
+            return points
+        return points.index_put((on,), executed(points[on], theta[on], written))
