@@ -330,13 +330,14 @@ def select_effects(
     rounds = [[_fit_dict(f) for f in singles]]
     ranked = sorted(singles, key=lambda f: f.score(cfg.param_penalty))
     best = ranked[0]
+    within_noise = iou_registered >= cfg.none_iou
     close = None
     if (
         finer is not None
+        and not within_noise
         and len(ranked) > 1
         and min(ranked[0].shrink, ranked[1].shrink) >= cfg.min_shrink
         and ranked[1].score(cfg.param_penalty) <= cfg.close_call * best.score(cfg.param_penalty)
-        and iou_registered < cfg.none_iou
     ):
         fine_scene, fine_observed, fine_regions = finer()
         pair = [f.effects for f in ranked[:2]]
@@ -346,7 +347,6 @@ def select_effects(
         close = [_fit_dict(f) for f in fine]
         best = ranked[int(fine[1].score(cfg.param_penalty) < fine[0].score(cfg.param_penalty))]
     chosen = None
-    within_noise = iou_registered >= cfg.none_iou
     if best.shrink >= cfg.min_shrink and not within_noise:
         chosen = best
         while len(chosen.effects) < min(cfg.max_effects, len(names)):

@@ -94,21 +94,25 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
     gap = where.gap(aligned, sim_strokes.numpy(), traj.numpy(), size_mm)
     t_where = time.perf_counter() - t0
 
-    canvas = Canvas(size_mm=size_mm, pixels=int(cfg.pixels))
-    # every sample of the run's trajectory: with fewer, the marks of a lighter press
-    # no longer blend, and the fit makes up for the gaps with the effects' parameters
     lift = float(app.robot.motion.approach_speed_mm_s)
-    scene = Scene(traj, schedule, brush, canvas, app.splat, lift, app.robot)
-    regions = stroke_regions(scene.identity_strokes, canvas, cfg.region_mm)
-    small = torch.from_numpy(where.resample(aligned, canvas.pixels))
 
-    def finer():
-        fine = Canvas(size_mm=size_mm, pixels=min(2 * int(cfg.pixels), 1024))
-        fine_scene = Scene(traj, schedule, brush, fine, app.splat, lift, app.robot)
-        regions = stroke_regions(fine_scene.identity_strokes, fine, cfg.region_mm)
-        return fine_scene, torch.from_numpy(where.resample(aligned, fine.pixels)), regions
+    def on_raster(pixels: int) -> tuple[Scene, torch.Tensor, torch.Tensor]:
+        # every sample of the run's trajectory: with fewer, the marks of a lighter press
+        # no longer blend, and the fit makes up for the gaps with the effects' parameters
+        canvas = Canvas(size_mm=size_mm, pixels=pixels)
+        scene = Scene(traj, schedule, brush, canvas, app.splat, lift, app.robot)
+        regions = stroke_regions(scene.identity_strokes, canvas, cfg.region_mm)
+        return scene, torch.from_numpy(where.resample(aligned, pixels)), regions
 
-    chosen = select_effects(scene, small, regions, gap["character"]["iou"], cfg, finer)
+    scene, small, regions = on_raster(int(cfg.pixels))
+    chosen = select_effects(
+        scene,
+        small,
+        regions,
+        gap["character"]["iou"],
+        cfg,
+        lambda: on_raster(min(2 * int(cfg.pixels), 1024)),
+    )
     layout = Layout.of()
     theta = layout.column("identity").clone()
     effects = []

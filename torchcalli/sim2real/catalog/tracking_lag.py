@@ -112,7 +112,7 @@ def _interp(t: torch.Tensor, y: torch.Tensor, grid: torch.Tensor) -> torch.Tenso
 def executed(points: torch.Tensor, theta: torch.Tensor, written: Written) -> torch.Tensor:
     """(N, M, 3) commanded strokes -> where the servoed tip is at their sample times;
     theta (N, 3) = (time_scale > 0, damping_scale, feedforward)."""
-    n, m, _ = points.shape
+    n = points.shape[0]
     servo = servo_of(written.robot)
     tip, to_joints, mass = (v.to(points) for v in (servo.tip, servo.joints, servo.mass))
     j = mass.shape[0]
