@@ -321,6 +321,62 @@ def test_jacfwd_agrees_with_backward_mode():
     assert forward.abs().sum() > 0
 
 
+@pytest.mark.parametrize("root_ratio", [0.0, 0.333])
+def test_friction_forward_derivative_equals_reverse_mode(root_ratio):
+    """The friction loop's hand-written forward derivative (torch.func and dual tensors
+    both take it) against reverse mode, which differentiates the loop op by op."""
+    brush = DynamicBrush(DynamicBrushConfig(inertia_width=0.3, root_ratio=root_ratio))
+    pts = torch.cat((_wiggly(2, 9, seed=2), _wiggly(1, 9, seed=12)))
+    pts[2, 3:6] = pts[2, 3]  # a still handle: the direction_eps branch
+    init = torch.tensor([[0, 0, 0, 3.0, 2.0, 0.7, 0.4]], dtype=F64).expand(3, 7).clone()
+    stays, snaps = _branches(brush, pts[:2], init[:2])
+    assert stays > 0 and snaps > 0
+    f = lambda p, s: _flat(brush.footprints(p, s)[0])  # noqa: E731
+    backward = torch.autograd.functional.jacobian(f, (pts, init))
+    forward = torch.func.jacfwd(f, argnums=(0, 1))(pts, init)
+    for fw, bw in zip(forward, backward, strict=True):
+        assert bw.abs().sum() > 0
+        torch.testing.assert_close(fw, bw, atol=1e-10, rtol=0)
+    tangent = torch.randn(pts.shape, generator=torch.Generator().manual_seed(0), dtype=F64)
+    with torch.autograd.forward_ad.dual_level():
+        dual = torch.autograd.forward_ad.make_dual(pts, tangent)
+        dual_t = torch.autograd.forward_ad.unpack_dual(f(dual, init)).tangent
+    expected = backward[0].reshape(-1, pts.numel()) @ tangent.reshape(-1)
+    torch.testing.assert_close(dual_t, expected, atol=1e-10, rtol=0)
+
+
+@pytest.mark.parametrize("carried", [False, True])
+def test_footprint_tangents_equal_forward_mode(carried):
+    """The dynamic brush's hand-written derivative of its marks and of their splats is
+    torch.func.jvp's, freshly dipped (theta from the first motion) or carried."""
+    from torchcalli.render import SplatConfig, splat_params, splat_tangents, unchecked_splats
+
+    brush = DynamicBrush(DynamicBrushConfig(inertia_width=0.3, inertia_drag=0.2))
+    pts = torch.cat((_wiggly(2, 9, seed=2), _wiggly(1, 9, seed=12)))
+    pts[2, 6:, 2] = -0.5  # lifted at the end: empty marks
+    init = brush.footprints(_wiggly(3, 6, seed=4))[1][:, -1] if carried else None
+    tangents = torch.randn((4,) + pts.shape, generator=torch.Generator().manual_seed(1), dtype=F64)
+    cfg = SplatConfig()
+    fp, dfp = brush.footprint_tangents(pts, tangents, init)
+    dp = splat_tangents(fp, dfp, cfg)
+    names = ("root", "direction", "width", "length")
+
+    def fields(p):
+        return tuple(getattr(brush.footprints(p, init)[0], n) for n in names)
+
+    def splats(p):
+        return splat_params(unchecked_splats(brush.footprints(p, init)[0], cfg))
+
+    for t in range(4):
+        ref, ref_d = torch.func.jvp(fields, (pts,), (tangents[t],))
+        for k, name in enumerate(names):
+            torch.testing.assert_close(getattr(fp, name), ref[k], atol=1e-12, rtol=0)
+            torch.testing.assert_close(getattr(dfp, name)[t], ref_d[k], atol=1e-10, rtol=0)
+        _, ref_dp = torch.func.jvp(splats, (pts,), (tangents[t],))
+        assert ref_dp.abs().max() > 0.1
+        torch.testing.assert_close(dp[t], ref_dp, atol=1e-10, rtol=0)
+
+
 def test_vmap_over_an_outer_batch():
     brush = DynamicBrush()
     pts = _wiggly(6, 10, seed=6).reshape(3, 2, 10, 3)

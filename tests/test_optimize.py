@@ -194,7 +194,8 @@ def test_a_trial_step_far_off_the_page_is_a_cost_not_an_error():
     r = ps.residual(far, index)
     r_j, jac = ps.jacobian(far, index)
     assert torch.isfinite(r).all() and torch.isfinite(jac).all()
-    assert torch.allclose(r, r_j)
+    # the Jacobian's residuals are over the pixels the marks cover and one for the rest
+    assert torch.allclose((r**2).sum(1), (r_j**2).sum(1))
     cost_far, cost_start = (r**2).sum(1), (ps.residual(ps.x0, index) ** 2).sum(1)
     assert (cost_far > cost_start).all()  # off the page paints nothing: the solver rejects it
 
@@ -214,3 +215,50 @@ def test_nodes_stay_on_the_page():
     assert (lower[:, 2] == 0).all() and (upper[:, 2] == su.opt.z_max).all()
     x0 = ps.x0.reshape(len(ps.x0), 3, -1)
     assert ((x0 >= lower) & (x0 <= upper)).all()  # the medians' starts are on the page
+
+
+def test_the_windowed_jacobian_is_the_full_canvas_one():
+    """The objective's Jacobian on the pixels the marks cover (and one residual for the
+    rest) gives the full canvas' J^T J, J^T r and cost, and the solver the same result."""
+    from torchcalli import lm
+    from torchcalli.optimize import setup
+    from torchcalli.optimize.objective import take_batch
+    from torchcalli.optimize.problems import build_problems, problem_set
+    from torchcalli.simulate import render_jacobian
+
+    su = setup(small(dtype="float64"))  # float64: both solves take the same steps
+    ch = tc.load_character("永")
+    prob = build_problems(
+        ch.medians_mm(su.canvas),
+        ch.stroke_masks(su.canvas),
+        list(range(len(ch))),
+        su.opt,
+        None,
+        su.device,
+    )
+    ps = problem_set(prob, su)
+    n1 = ps.x0.shape[1] // 3
+
+    def full_canvas(x, rows):
+        nodes = x.reshape(len(rows), 3, n1)
+        img, j_img = render_jacobian(
+            nodes, take_batch(prob.batch, rows), su.brush, su.canvas, splat=su.splat
+        )
+        j_reg = torch.zeros(len(rows), n1, 3 * n1, dtype=j_img.dtype)
+        k = torch.arange(n1)
+        j_reg[:, k, 2 * n1 + k] = prob.sqrt_beta[rows]
+        return ps.residual(x, rows), torch.cat([j_img, j_reg], 1)
+
+    index = torch.arange(len(ps.x0))
+    x = ps.x0 + 0.3  # off the medians: the marks and the reference differ
+    r_c, j_c = ps.jacobian(x, index)
+    r_d, j_d = full_canvas(x, index)
+    assert j_c.shape[1] < j_d.shape[1] / 4  # a small part of the canvas
+    torch.testing.assert_close((r_c**2).sum(1), (r_d**2).sum(1), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(j_c.mT @ j_c, j_d.mT @ j_d, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(j_c.mT @ r_c[..., None], j_d.mT @ r_d[..., None])
+    bounds = dict(lower=ps.lower, upper=ps.upper, active=ps.active, cfg=lm.LMConfig(max_iters=8))
+    _, windowed = lm.solve(ps.residual, ps.x0, jacobian=ps.jacobian, **bounds)
+    _, full = lm.solve(ps.residual, ps.x0, jacobian=full_canvas, **bounds)
+    assert (windowed.cost[:, -1] < windowed.cost[:, 0]).all()
+    torch.testing.assert_close(windowed.cost, full.cost, rtol=1e-7, atol=1e-9)  # sums reordered

@@ -83,6 +83,30 @@ def test_render_jacobian_equals_jacfwd_reference(kind):
     assert jac.permute(0, 2, 1)[padded].abs().max() == 0
 
 
+def test_compact_jacobian_holds_every_nonzero_entry():
+    """The compact Jacobian's rows are the dense one's wherever that is nonzero."""
+    brush = build_brush(DynamicBrushConfig())
+    canvas = Canvas(size_mm=40.0, pixels=40)  # the strokes cover a part of it
+    cfg = SplatConfig()
+    nodes, batch = order_problems()
+    images, dense = render_jacobian(nodes, batch, brush, canvas, splat=cfg)
+    images_c, jac, pixels = render_jacobian(nodes, batch, brush, canvas, splat=cfg, compact=True)
+    assert torch.equal(images_c, images)
+    b, r, c = jac.shape
+    assert pixels.shape == (b, r) and r < 1600
+    back = torch.zeros(b, 1601, c, dtype=jac.dtype)
+    back.scatter_(1, pixels[..., None].expand(b, r, c), jac)
+    assert torch.equal(back[:, :1600], dense)
+    assert (back[:, 1600] == 0).all()  # padding rows hold nothing
+    nonzero = dense.abs().sum(-1) > 0
+    covered = torch.zeros(b, 1601, dtype=torch.bool).scatter_(1, pixels, True)[:, :1600]
+    assert nonzero.any() and not (nonzero & ~covered).any()
+    for row in range(b):  # each pixel once, padding (1600) at the end
+        real = pixels[row][pixels[row] < 1600]
+        assert len(real.unique()) == len(real)
+        assert (pixels[row][len(real) :] == 1600).all()
+
+
 def test_render_jacobian_with_carried_state():
     brush = build_brush(DynamicBrushConfig())
     canvas = Canvas(size_mm=20.0, pixels=20)

@@ -90,6 +90,7 @@ __all__ = [
     "render_footprint",
     "SPLAT_PARAMS",
     "splat_params",
+    "splat_tangents",
     "params_splats",
     "MarkWindows",
     "mark_windows",
@@ -244,6 +245,55 @@ def unchecked_splats(fp: Footprint, cfg: SplatConfig) -> Splats:
         sigma.reshape(B, M * K, 2),
         (_LN2 * torch.expm1(level)).reshape(B, M * K),
     )
+
+
+def splat_tangents(fp: Footprint, tangents: Footprint, cfg: SplatConfig) -> Tensor:
+    """(T, B, G, 7): the forward derivative of :func:`splat_params` of
+    :func:`unchecked_splats` along the marks' ``tangents`` (fields with a leading T),
+    by hand: forward mode's per-op cost in torch 2.13 (see
+    :meth:`~torchcalli.brush.DynamicBrush.footprint_tangents`) made this layout a
+    fifth of the Jacobian's time. Teardrops only; tested against torch.func.jvp."""
+    if fp.shape != TEARDROP:
+        raise TorchcalliError(f"splat_tangents takes teardrop marks, got {fp.shape!r}")
+    c, b2 = float(cfg.sharpness), float(cfg.blur_mm) ** 2
+    K = int(cfg.teardrop_splats)
+    lam = torch.arange(K, dtype=fp.width.dtype, device=fp.width.device) / (K - 1)
+    half = (torch.relu(fp.width) / 2).unsqueeze(-1)  # (B, M, 1)
+    dhalf = torch.where(fp.width > 0, tangents.width / 2, 0.0).unsqueeze(-1)
+    drag = torch.relu(fp.length).unsqueeze(-1)
+    ddrag = torch.where(fp.length > 0, tangents.length, 0.0).unsqueeze(-1)
+    across = (1 + torch.sqrt(1 - lam)) / 2
+    r_along, dr_along = lam * drag / 2, lam * ddrag / 2  # (..., B, M, K)
+    r_across, dr_across = half * across, dhalf * across
+    var_c = (r_across / c) ** 2 + b2
+    dvar_c = 2 * r_across * dr_across / c**2
+    level = r_across**2 / (2 * var_c)
+    dlevel = (r_across * dr_across - level * dvar_c) / var_c
+    floor = level.clamp(min=0.5)
+    dfloor = torch.where(level >= 0.5, dlevel, 0.0)
+    var_a = r_along**2 / (2 * floor) + b2
+    dvar_a = (r_along * dr_along - (var_a - b2) * dfloor) / floor
+    sig_a, sig_c = var_a.sqrt(), var_c.sqrt()
+    dsig_a, dsig_c = dvar_a / (2 * sig_a), dvar_c / (2 * sig_c)
+    ahead = sig_a * r_across / sig_c
+    dahead = (dsig_a * r_across + sig_a * dr_across - ahead * dsig_c) / sig_c
+    direction, ddirection = fp.direction.unsqueeze(-2), tangents.direction.unsqueeze(-2)
+    dmeans = (
+        tangents.root.unsqueeze(-2)
+        + dahead.unsqueeze(-1) * direction
+        + ahead.unsqueeze(-1) * ddirection
+    )
+    shape = dmeans.shape  # (T, B, M, K, 2)
+    out = torch.cat(
+        (
+            dmeans,
+            ddirection.expand(shape),
+            torch.stack((dsig_a, dsig_c), dim=-1),
+            (_LN2 * torch.exp(level) * dlevel).unsqueeze(-1),
+        ),
+        dim=-1,
+    )
+    return out.reshape(shape[:2] + (-1, SPLAT_PARAMS))
 
 
 def footprint_splats(fp: Footprint, cfg: SplatConfig | None = None) -> Splats:
@@ -535,7 +585,8 @@ def rasterize_jacobian(
     per_mark: int,
     canvas: Canvas,
     cfg: SplatConfig | None = None,
-) -> tuple[Tensor, Tensor]:
+    compact: bool = False,
+) -> tuple[Tensor, ...]:
     """Ink and its Jacobian, given the splats' Jacobian in some parameters.
 
     Each mark's K splats are evaluated on one window; the chain rule
@@ -548,9 +599,14 @@ def rasterize_jacobian(
         per_mark: K, splats per mark.
         canvas: the raster.
         cfg: splat settings (``cutoff``).
+        compact: J only on the pixels some mark's window covers (a stroke's
+            windows cover a few hundred to a few thousand of the canvas' pixels;
+            J is zero on all the others).
     Returns:
         ink (B, H, W), equal to :func:`rasterize` up to rounding, and
-        J (B, H*W, C) = d ink / d parameters. No autograd graph.
+        J (B, H*W, C) = d ink / d parameters; with ``compact``, J (B, R, C) and
+        pixels (B, R) long, the index in H*W of each row (H*W on the rows that pad
+        a problem to the batch's largest count R; their J is 0). No autograd graph.
     """
     cfg = as_splat_config(cfg)
     H, W = canvas.shape
@@ -567,9 +623,40 @@ def rasterize_jacobian(
         density = rho.new_zeros(B * H * W + 1).index_add(0, index, rho.sum(dim=2).reshape(-1))
         # d ink = exp(-D) dD, applied on the windows (fewer entries than the image)
         d_win = d_win.reshape(-1, C) * torch.exp(-density[index]).unsqueeze(-1)
-        jac = d_win.new_zeros(B * H * W + 1, C).index_add(0, index, d_win)
         ink = ink_from_density(density[:-1]).reshape(B, H, W)
-        return ink, jac[:-1].reshape(B, H * W, C)
+        if not compact:
+            jac = d_win.new_zeros(B * H * W + 1, C).index_add(0, index, d_win)
+            return ink, jac[:-1].reshape(B, H * W, C)
+        slot, pixels = _compact_rows(index, B, H * W)
+        jac = d_win.new_zeros(pixels.numel() + 1, C).index_add(0, slot[index], d_win)
+        return ink, jac[:-1].reshape(pixels.shape + (C,)), pixels
+
+
+def _compact_rows(index: Tensor, batch: int, n: int) -> tuple[Tensor, Tensor]:
+    """Rows of a compact Jacobian for the flat pixel indices ``index`` (``batch * n``
+    off the canvas).
+
+    Returns:
+        slot (batch * n + 1,) long: the row of every flat pixel in the compact
+        (batch * R) rows, ``batch * R`` (one past the end) for a pixel no window
+        covers and for the off-canvas index; pixels (batch, R) long, each row's
+        pixel, ``n`` on padding rows. R, the largest count of covered pixels, is
+        read from the data once (as the windows' sizes are).
+    """
+    device = index.device
+    covered = torch.zeros(batch * n + 1, dtype=torch.bool, device=device)
+    covered[index] = True
+    flat = covered[:-1].nonzero()[:, 0]  # ascending: problem by problem
+    problem = flat // n
+    count = torch.bincount(problem, minlength=batch)
+    rows = max(int(count.max()), 1) if batch else 1
+    rank = torch.arange(len(flat), device=device) - (count.cumsum(0) - count)[problem]
+    dest = problem * rows + rank
+    slot = torch.full((batch * n + 1,), batch * rows, dtype=torch.long, device=device)
+    slot[flat] = dest
+    pixels = torch.full((batch * rows,), n, dtype=torch.long, device=device)
+    pixels[dest] = flat - problem * n
+    return slot, pixels.reshape(batch, rows)
 
 
 def ink_from_density(density: Tensor) -> Tensor:

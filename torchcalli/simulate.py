@@ -14,14 +14,21 @@ Jacobian (``render_jacobian``)::
         D (B, H*W) --> ink I = 1 - exp(-D)
 
 1. ``ds/dX`` (B, G, 7, 3(N+1)): forward mode through the brush and the splat
-   layout (torch.func.jvp, vmapped over the 3(N+1) unit tangents; every problem
-   is perturbed at once, as problems are independent), so the brush's time
-   recurrence runs once, on batched tangents. The waist is small: 6 footprint
-   numbers, 7 K splat numbers per sample.
+   layout along the 3(N+1) unit tangents, every problem perturbed at once (they
+   are independent), so the brush's time recurrence runs once, on batched
+   tangents. A brush with ``footprint_tangents`` (the dynamic one) writes its
+   derivative out, and :func:`torchcalli.render.splat_tangents` the layout's;
+   any other brush goes through torch.func.jvp, vmapped over the tangents (in
+   torch 2.13 forward mode costs a Python decomposition for every multiply and
+   add: through torch.func.jvp the dynamic brush took 5.7 s of a 14.5 s solve of
+   思 under the profiler, 3.4 s of it in the friction loop).
+   The waist is small: 6 footprint numbers, 7 K splat numbers per sample.
 2. ``d rho / ds`` in closed form on each mark's window (a few dozen pixels per
    splat; :func:`torchcalli.render.rasterize_jacobian`).
 3. ``dD/dX = sum_s d rho/ds ds/dX`` as one batched matmul per mark, scattered
-   into the window's pixels, and ``dI/dX = exp(-D) dD/dX``.
+   into the window's pixels, and ``dI/dX = exp(-D) dD/dX``: over the whole
+   canvas, or (``compact``) only on the pixels the windows cover, the rows the
+   optimiser's objective uses.
 
 Nothing of size H*W is formed per splat; the reference (torch.func.jacfwd of the
 whole composition with the dense rasteriser) is kept in the tests.
@@ -47,6 +54,7 @@ from torchcalli.render import (
     rasterize_jacobian,
     render_footprint,
     splat_params,
+    splat_tangents,
     unchecked_splats,
 )
 from torchcalli.schedule import Schedule
@@ -304,7 +312,8 @@ def render_jacobian(
     init_state: Tensor | None = None,
     splat: SplatConfig | None = None,
     check: bool = True,
-) -> tuple[Tensor, Tensor]:
+    compact: bool = False,
+) -> tuple[Tensor, ...]:
     """Images and their Jacobian with respect to the node values (module docstring).
 
     Args:
@@ -315,11 +324,14 @@ def render_jacobian(
         init_state: (B, 7) start states, or None (freshly dipped); held constant.
         splat: rasteriser settings.
         check: refuse nodes and points out of range, as :func:`render_points`.
+        compact: J only on the pixels the marks' windows cover
+            (:func:`~torchcalli.render.rasterize_jacobian`); it is zero elsewhere.
     Returns:
         images (B, H, W) ink, equal to ``render_points(batch.dense(nodes), ...)``,
         and J (B, H*W, 3*(Nmax+1)): d images.reshape(B, H*W) / d
-        nodes.reshape(B, 3*(Nmax+1)); columns of padded nodes are zero.
-        Neither carries an autograd graph.
+        nodes.reshape(B, 3*(Nmax+1)); columns of padded nodes are zero. With
+        ``compact``, J (B, R, 3*(Nmax+1)) and pixels (B, R), the index in H*W of
+        each row (H*W on padding rows). None carries an autograd graph.
     """
     if check:
         _check_nodes(nodes, batch)
@@ -341,10 +353,20 @@ def render_jacobian(
         if check:
             _check_points(torch.einsum("bmk,bck->bmc", matrix, nodes))
         # 1.-2. d splat parameters / dX by forward mode through the brush and the
-        # splat layout, all problems perturbed at once per unit tangent
-        p_all, dp = vmap(lambda t: jvp(params, (nodes,), (t.expand(b, 3, n1),)))(eye)
-    splats = params_splats(p_all[0])
+        # splat layout, all problems perturbed at once per unit tangent: by hand where
+        # the brush writes its derivative out, else torch.func.jvp
+        if hasattr(brush, "footprint_tangents"):
+            tangents = torch.einsum("bmk,tbck->tbmc", matrix, eye.expand(cols, b, 3, n1))
+            fp, dfp = brush.footprint_tangents(
+                torch.einsum("bmk,bck->bmc", matrix, nodes), tangents, init_state
+            )
+            splats, dp = unchecked_splats(fp, cfg), splat_tangents(fp, dfp, cfg)
+        else:
+            p_all, dp = vmap(lambda t: jvp(params, (nodes,), (t.expand(b, 3, n1),)))(eye)
+            splats = params_splats(p_all[0])
     per_mark = splats.amplitude.shape[1] // m
     # 3. closed-form window partials, chain rule per mark, scatter into pixels
-    images, jac = rasterize_jacobian(splats, dp.permute(1, 2, 3, 0), per_mark, canvas, cfg)
-    return images.reshape((b,) + canvas.shape), jac
+    images, *jac = rasterize_jacobian(
+        splats, dp.permute(1, 2, 3, 0), per_mark, canvas, cfg, compact=compact
+    )
+    return (images.reshape((b,) + canvas.shape), *jac)

@@ -50,6 +50,11 @@ class Brush(Protocol):
     def footprints(self, points: Tensor, init_state: Tensor | None = None):
         """(N, M, 3) mm commanded points -> (Footprint of M marks, (N, M, 7) states)."""
 
+    # Optional: footprint_tangents(points, tangents (T, N, M, 3), init_state) -> (marks,
+    # their tangents with a leading T), the marks' forward derivative written out, which
+    # render_jacobian then takes instead of torch.func.jvp through footprints
+    # (DynamicBrush has one).
+
 
 #: kind -> (config dataclass, brush class): the one registry of brushes.
 BRUSHES: dict[str, tuple[type, type]] = {}

@@ -33,10 +33,17 @@ instead froze the state while lifted and reset w = d = o = 0 after every stroke.
 from __future__ import annotations
 
 import torch
+import torch.autograd.forward_ad as fwAD
 from torch import Tensor
 
 from torchcalli.brush.config import DynamicBrushConfig, polynomial_coeffs
-from torchcalli.brush.simple import STATE_SIZE, check_init_state, check_points, dipped_state
+from torchcalli.brush.simple import (
+    STATE_SIZE,
+    check_init_state,
+    check_points,
+    dipped_state,
+    first_motion_index,
+)
 from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import TEARDROP, Footprint
 
@@ -49,6 +56,17 @@ def _polyval(coeffs: tuple[float, ...], z: Tensor) -> Tensor:
     for c in coeffs[1:]:
         out = out * z + c
     return out
+
+
+def _slope(coeffs: tuple[float, ...], z: Tensor) -> Tensor:
+    """The polynomial's derivative at z (Horner, highest power first)."""
+    n = len(coeffs) - 1
+    return _polyval(tuple(c * (n - i) for i, c in enumerate(coeffs[:-1])) or (0.0,), z)
+
+
+def _angle_tangent(v: Tensor, dv: Tensor) -> Tensor:
+    """d atan2(v_y, v_x) along dv; v (..., 2), dv (T, ..., 2)."""
+    return (v[..., 0] * dv[..., 1] - v[..., 1] * dv[..., 0]) / (v * v).sum(-1)
 
 
 def teardrop_footprint(states: Tensor) -> Footprint:
@@ -222,17 +240,140 @@ class DynamicBrush:
         d = self._relax(self.drag(z), init_state[:, 4], self.inertia_drag)
         off = self.offset(z)
         theta0 = init_state[:, 6]
-        o = init_state[:, 5]
         v = torch.stack((torch.cos(theta0), torch.sin(theta0)), dim=-1)
+        run = (xy, d, off, init_state[:, 5], v)
+        if any(fwAD.unpack_dual(t).tangent is not None for t in run):
+            o_all, vs = _FrictionRun.apply(self, *run)  # forward mode: the hand-written jvp
+        else:
+            o_all, vs = self.friction_run(*run)
+        theta = torch.cat((theta0[:, None], torch.atan2(vs[..., 1], vs[..., 0])), dim=1)
+        return torch.stack((xy[..., 0], xy[..., 1], z, w, d, o_all, theta), dim=-1)
+
+    def friction_run(
+        self, xy: Tensor, d: Tensor, off: Tensor, o: Tensor, v: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """The time recurrence of eqs. (8), (9) over a stroke.
+
+        Args:
+            xy: (B, M, 2) mm handle, d: (B, M) mm drag, off: (B, M) mm Offset(z);
+                o: (B,) mm offset and v: (B, 2) unit V(theta) at sample 0.
+        Returns:
+            offsets (B, M) mm (sample 0 is ``o``) and directions (B, M-1, 2), V(theta)
+            at samples 1 to M-1.
+        """
         offsets, directions = [o], []
-        for i in range(1, points.shape[1]):  # the time recurrence of eqs. (8), (9)
+        for i in range(1, xy.shape[1]):
             o, v = self._friction(xy[:, i - 1], o, d[:, i - 1], v, xy[:, i], d[:, i], off[:, i])
             offsets.append(o)
             directions.append(v)
-        vs = torch.stack(directions, dim=1)  # (B, M-1, 2)
+        return torch.stack(offsets, dim=1), torch.stack(directions, dim=1)
+
+    def friction_run_jvp(
+        self, primals: tuple[Tensor, ...], tangents: tuple[Tensor, ...]
+    ) -> tuple[Tensor, Tensor]:
+        """Tangents of :meth:`friction_run`'s outputs, given its inputs' (same order;
+        the tangents may carry a leading batch of directions, (T, ...)).
+
+        The derivative of :meth:`_friction`, step by step, as torch's forward mode
+        takes it: ``where`` picks the tangent of its branch, ``minimum`` the smaller
+        input's (the mean of both at a tie), ``relu`` passes it where its input > 0.
+        """
+        xy, d, off, o, v = primals
+        dxy, dd, doff, do, dv = tangents
+        r, eps = self.root_ratio, self.direction_eps
+        offsets, directions = [do], []
+        for i in range(1, xy.shape[1]):
+            k, dk = o + r * d[:, i - 1], do + r * dd[..., i - 1]
+            u = xy[:, i] - (xy[:, i - 1] - k[:, None] * v)  # as _friction: xy1 - held
+            du = dxy[..., i, :] - dxy[..., i - 1, :] + dk[..., None] * v + k[:, None] * dv
+            a, da = u + eps * v, du + eps * dv
+            n2 = (a * a).sum(-1, keepdim=True)
+            dn2 = 2.0 * (a * da).sum(-1, keepdim=True)
+            ok = n2 > (1e-3 * eps) ** 2
+            inv = torch.rsqrt(torch.where(ok, n2, torch.ones_like(n2)))
+            v1 = torch.where(ok, a, v) * inv
+            dv1 = torch.where(ok, (da - 0.5 * dn2 * inv**2 * a) * inv, dv)
+            stay = (v1 * u).sum(-1) - r * d[:, i]
+            dstay = (dv1 * u + v1 * du).sum(-1) - r * dd[..., i]
+            m = torch.minimum(off[:, i], stay)
+            dm = torch.where(
+                off[:, i] < stay,
+                doff[..., i],
+                torch.where(off[:, i] > stay, dstay, 0.5 * (doff[..., i] + dstay)),
+            )
+            o, v, do, dv = torch.relu(m), v1, torch.where(m > 0, dm, torch.zeros_like(dm)), dv1
+            offsets.append(do)
+            directions.append(dv)
+        return torch.stack(offsets, dim=-1), torch.stack(directions, dim=-2)
+
+    def footprint_tangents(
+        self, points: Tensor, tangents: Tensor, init_state: Tensor | None = None
+    ) -> tuple[Footprint, Footprint]:
+        """The marks and their forward derivative along each of ``tangents``, by hand.
+
+        The numbers of torch.func.jvp through :meth:`footprints` (tested against it),
+        without forward mode's cost per op (in torch 2.13 a Python decomposition for
+        every multiply and add, about 0.2 ms an op, most of a Jacobian's time).
+
+        Args:
+            points: (B, M, 3) mm commanded handle positions.
+            tangents: (T, B, M, 3) directions in the points.
+            init_state: (B, 7) or None (freshly dipped); held constant.
+        Returns:
+            the marks (as :meth:`footprints`) and their tangents, a Footprint whose
+            fields carry the leading T.
+        """
+        check_points(points)
+        xy, z = points[..., :2], points[..., 2]
+        dxy, dz = tangents[..., :2], tangents[..., 2]
+        if init_state is None:
+            init_state = dipped_state(points, self.initial_direction_mm)
+            idx = first_motion_index(points, self.initial_direction_mm)
+            rows = torch.arange(points.shape[0], device=points.device)
+            v_first = xy[rows, idx] - xy[:, 0]
+            dtheta0 = _angle_tangent(v_first, dxy[:, rows, idx] - dxy[:, :, 0])
+            dtheta0 = torch.where((v_first * v_first).sum(-1) > 0, dtheta0, 0.0)
+        else:
+            check_init_state(init_state, points)
+            dtheta0 = tangents.new_zeros(tangents.shape[:2])
+
+        def relaxed(coeffs, start, k, scale=1.0, z_max=None):
+            zc = z if z_max is None else torch.clamp(z, max=z_max)
+            dzc = dz if z_max is None else torch.where(z <= z_max, dz, 0.0)
+            f = _polyval(coeffs, zc)
+            on = (z > 0) & (f > 0)
+            target = torch.where(on, scale * f, 0.0)
+            dtarget = torch.where(on, scale * _slope(coeffs, zc) * dzc, 0.0)
+            if k is None:
+                return target, dtarget
+            flat = dtarget.flatten(0, 1)
+            return self._relax(target, start, k), self._relax(
+                flat, flat.new_zeros(flat.shape[0]), k
+            ).reshape(dtarget.shape)
+
+        w, dw = relaxed(self.width_coeffs, init_state[:, 3], self.inertia_width)
+        d, dd = relaxed(self.drag_coeffs, init_state[:, 4], self.inertia_drag)
+        off, doff = relaxed(self.offset_coeffs, None, None, self.offset_scale, self.offset_z_max)
+        theta0 = init_state[:, 6]
+        v0 = torch.stack((torch.cos(theta0), torch.sin(theta0)), dim=-1)
+        dv0 = torch.stack((-v0[:, 1], v0[:, 0]), dim=-1) * dtheta0[..., None]
+        o0 = init_state[:, 5]
+        primals = (xy, d, off, o0, v0)
+        o, vs = self.friction_run(*primals)
+        do, dvs = self.friction_run_jvp(primals, (dxy, dd, doff, torch.zeros_like(dtheta0), dv0))
         theta = torch.cat((theta0[:, None], torch.atan2(vs[..., 1], vs[..., 0])), dim=1)
-        o_all = torch.stack(offsets, dim=1)
-        return torch.stack((xy[..., 0], xy[..., 1], z, w, d, o_all, theta), dim=-1)
+        dtheta = torch.cat((dtheta0[..., None], _angle_tangent(vs, dvs)), dim=-1)
+        fp = teardrop_footprint(torch.stack((xy[..., 0], xy[..., 1], z, w, d, o, theta), dim=-1))
+        v = -fp.direction
+        dv = torch.stack((-v[..., 1], v[..., 0]), dim=-1) * dtheta[..., None]
+        touching = z > 0
+        return fp, Footprint(
+            shape=TEARDROP,
+            root=dxy - do[..., None] * v - o[..., None] * dv,
+            direction=-dv,
+            width=torch.where(touching, dw, 0.0),
+            length=torch.where(touching, dd, 0.0),
+        )
 
     def footprints(
         self, points: Tensor, init_state: Tensor | None = None
@@ -249,3 +390,42 @@ class DynamicBrush:
         """
         states = self.rollout(points, init_state)
         return teardrop_footprint(states), states
+
+
+class _FrictionRun(torch.autograd.Function):
+    """:meth:`DynamicBrush.friction_run` with its forward derivative written out.
+
+    In torch 2.13 forward mode takes a Python decomposition for every multiply and
+    add (about 0.2 ms an op against 2 us): through the loop's M steps that was
+    most of :func:`~torchcalli.simulate.render_jacobian`. Used only on inputs that
+    carry forward-mode tangents (torch.func's too: its vmap rule is generated);
+    reverse mode runs the loop again under autograd.
+    """
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(brush, xy, d, off, o, v):
+        return brush.friction_run(xy, d, off, o, v)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        ctx.brush = inputs[0]
+        ctx.save_for_forward(*inputs[1:])
+        ctx.save_for_backward(*inputs[1:])
+
+    @staticmethod
+    def jvp(ctx, _, *tangents):
+        primals = ctx.saved_tensors
+        tangents = tuple(
+            torch.zeros_like(p) if t is None else t for p, t in zip(primals, tangents, strict=True)
+        )
+        return ctx.brush.friction_run_jvp(primals, tangents)
+
+    @staticmethod
+    def backward(ctx, g_offsets, g_directions):
+        inputs = [t.detach().requires_grad_() for t in ctx.saved_tensors]
+        with torch.enable_grad():
+            out = ctx.brush.friction_run(*inputs)
+        grads = torch.autograd.grad(out, inputs, (g_offsets, g_directions), allow_unused=True)
+        return (None, *grads)

@@ -17,7 +17,14 @@ from torchcalli.brush.config import SimpleBrushConfig
 from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import DISC, Footprint
 
-__all__ = ["SimpleBrush", "check_points", "check_init_state", "dipped_state", "STATE_SIZE"]
+__all__ = [
+    "STATE_SIZE",
+    "SimpleBrush",
+    "check_init_state",
+    "check_points",
+    "dipped_state",
+    "first_motion_index",
+]
 
 #: (x, y, z, w, d, o, theta)
 STATE_SIZE = 7
@@ -75,6 +82,16 @@ def check_init_state(init_state: Tensor, points: Tensor) -> None:
         raise TorchcalliError("init_state width, drag and offset (columns 3..5) must be >= 0")
 
 
+def first_motion_index(points: Tensor, threshold_mm: float) -> Tensor:
+    """(B,) long: the first sample at least ``threshold_mm`` from the first of ``points``
+    (B, M, 3) mm, the farthest sample if none is (1 if the handle never moves)."""
+    disp = points[:, 1:, :2] - points[:, :1, :2]  # (B, M-1, 2)
+    dist2 = (disp * disp).sum(-1)  # (B, M-1)
+    far = (dist2 >= threshold_mm**2) & (dist2 > 0)
+    first = torch.argmax(far.to(points.dtype), dim=1)
+    return 1 + torch.where(far.any(dim=1), first, torch.argmax(dist2, dim=1))
+
+
 def dipped_state(points: Tensor, threshold_mm: float) -> Tensor:
     """The brush freshly dipped in ink (paper section V-G): w = d = o = 0.
 
@@ -88,13 +105,8 @@ def dipped_state(points: Tensor, threshold_mm: float) -> Tensor:
     Returns:
         (B, 7) state at the first sample.
     """
-    xy = points[..., :2]
-    disp = xy[:, 1:] - xy[:, :1]  # (B, M-1, 2)
-    dist2 = (disp * disp).sum(-1)  # (B, M-1)
-    far = (dist2 >= threshold_mm**2) & (dist2 > 0)
-    first = torch.argmax(far.to(points.dtype), dim=1)
-    idx = torch.where(far.any(dim=1), first, torch.argmax(dist2, dim=1))  # (B,)
-    v = torch.gather(disp, 1, idx[:, None, None].expand(-1, 1, 2)).squeeze(1)  # (B, 2)
+    idx = first_motion_index(points, threshold_mm)[:, None, None].expand(-1, 1, 2)
+    v = (torch.gather(points[..., :2], 1, idx) - points[:, :1, :2]).squeeze(1)  # (B, 2)
     moved = (v * v).sum(-1, keepdim=True) > 0
     v = torch.where(moved, v, torch.tensor([1.0, 0.0], dtype=v.dtype, device=v.device))
     theta = torch.atan2(v[:, 1], v[:, 0])

@@ -3,7 +3,7 @@
 ``|V(X) - I|^2 + sum_k beta_k z_k^2``: ``V`` the virtual brush's image of the
 stroke drawn along the Chebyshev trajectory with node values ``X``, ``I`` the
 stroke's reference image. The Jacobian is the rasteriser's fast one
-(:func:`torchcalli.simulate.render_jacobian`).
+(:func:`torchcalli.simulate.render_jacobian`), on the pixels the marks can reach.
 """
 
 from __future__ import annotations
@@ -60,15 +60,22 @@ def objective(
         return torch.cat([r_img, regulariser(nodes, index)], dim=1)
 
     def jacobian(x: Tensor, index: Tensor) -> tuple[Tensor, Tensor]:
+        # the pixels the marks' windows cover, where J is nonzero, and one residual for
+        # all the others (its J row zero): J^T J, J^T r and |r| are the full canvas'
         nodes, batch, state = pieces(x, index)
-        img, j_img = render_jacobian(
-            nodes, batch, brush, canvas, init_state=state, splat=splat, check=False
+        img, j_img, pixels = render_jacobian(
+            nodes, batch, brush, canvas, init_state=state, splat=splat, check=False, compact=True
         )
-        r_img = (img - prob.reference[index]).reshape(len(index), -1)
-        j_reg = torch.zeros(len(index), n1, 3 * n1, dtype=j_img.dtype, device=j_img.device)
+        b = len(index)
+        diff = (img - prob.reference[index]).reshape(b, -1)
+        diff = torch.cat((diff, diff.new_zeros(b, 1)), dim=1)  # column H*W: padding rows
+        near = diff.gather(1, pixels)
+        covered = torch.zeros_like(diff, dtype=torch.bool).scatter_(1, pixels, True)
+        far = (diff.square() * ~covered).sum(1, keepdim=True).sqrt()
+        j_reg = torch.zeros(b, n1 + 1, 3 * n1, dtype=j_img.dtype, device=j_img.device)
         k = torch.arange(n1, device=x.device)
-        j_reg[:, k, 2 * n1 + k] = prob.sqrt_beta[index]
-        r = torch.cat([r_img, regulariser(nodes, index)], dim=1)
+        j_reg[:, 1 + k, 2 * n1 + k] = prob.sqrt_beta[index]
+        r = torch.cat([near, far, regulariser(nodes, index)], dim=1)
         return r, torch.cat([j_img, j_reg], dim=1)
 
     return residual, jacobian

@@ -101,7 +101,9 @@ class ProblemSet:
     Attributes:
         residual: residual(x (b, P), index (b,) long) -> r (b, R): eq. (17) as
             residuals, pixel differences then sqrt(beta_k) z_k.
-        jacobian: jacobian(x, index) -> (r (b, R), J (b, R, P)), the fast path.
+        jacobian: jacobian(x, index) -> (r (b, R'), J (b, R', P)), the fast path: the
+            pixels the marks' windows cover, one residual for all the others (its J
+            row zero) and the z terms, so J^T J, J^T r and |r| are the full ones.
         x0: (B, P) initial node values, flattened (B, 3, Nmax+1).
         lower, upper: (B, P) box bounds (:func:`bounds`).
         active: (B, P) bool, False at padded nodes.
