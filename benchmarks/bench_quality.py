@@ -1,6 +1,7 @@
 """Quality of the main job over the embedded characters (not a test: minutes of CPU).
 
-    python benchmarks/bench_quality.py [--chars 思我空鸟永] [--brush dynamic|simple] [--out FILE]
+    python benchmarks/bench_quality.py [--chars 思我空鸟永] [--brush dynamic|simple]
+        [--refine-pixels 256] [--out FILE]
 
 Prints one row per character: IoU (ink > 0.5 against reference > 0.5) of the
 whole character before and after optimisation at 128 px (the optimisation
@@ -31,16 +32,20 @@ def main() -> None:
     parser.add_argument("--brush", default="dynamic", choices=["dynamic", "simple"])
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", type=Path)
+    parser.add_argument(
+        "--refine-pixels", type=int, default=0, help="optimize.refine_pixels (0: one resolution)"
+    )
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = AppConfig(device=args.device, tensorboard=False)
+    cfg.optimize.refine_pixels = args.refine_pixels
     if args.brush == "simple":
         cfg.brush = SimpleBrushConfig()
     lines = [
         f"machine: {machine(args.device)}; load average {load_average()}",
-        f"brush {args.brush}; {AppConfig().solver}",
+        f"brush {args.brush}; refine_pixels {args.refine_pixels}; {AppConfig().solver}",
         "",
         "| char | strokes | IoU init | IoU opt | IoU 512 init | IoU 512 opt | worst stroke "
         "| solve s |",

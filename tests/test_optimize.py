@@ -163,6 +163,9 @@ def test_non_converged_batch_is_reported_not_raised():
         ({"z_max": -1.0}, "optimize.z_max must be > 0"),
         ({"z0": 20.0}, "outside the bounds"),
         ({"dtype": "float16"}, "optimize.dtype must be one of"),
+        ({"refine_pixels": 32}, "finer than canvas.pixels = 64"),
+        ({"refine_pixels": 2048}, "at most 1024"),
+        ({"refine_pixels": 1.5}, "whole number"),
     ],
 )
 def test_bad_settings(opt, match):
@@ -262,3 +265,19 @@ def test_the_windowed_jacobian_is_the_full_canvas_one():
     _, full = lm.solve(ps.residual, ps.x0, jacobian=full_canvas, **bounds)
     assert (windowed.cost[:, -1] < windowed.cost[:, 0]).all()
     torch.testing.assert_close(windowed.cost, full.cost, rtol=1e-7, atol=1e-9)  # sums reordered
+
+
+def test_coarse_to_fine_is_never_worse_at_512_px():
+    """A second pass on a canvas twice as fine, from the first pass's solution, writes
+    each character at least as close to its glyph at 512 px as one resolution does."""
+    gains = []
+    for char in "人口飞":
+        one = small()
+        one.canvas = CanvasConfig(pixels=64, eval_pixels=512)
+        two = small(refine_pixels=128)
+        two.canvas = CanvasConfig(pixels=64, eval_pixels=512)
+        a, b = optimize_character(char, one), optimize_character(char, two)
+        gains.append(b.metrics["iou_512"]["optimized"] - a.metrics["iou_512"]["optimized"])
+        assert b.cost.shape[1] > a.cost.shape[1]  # the fine pass's history follows
+    assert min(gains) >= 0, gains
+    assert max(gains) > 0.005, gains

@@ -85,6 +85,9 @@ class OptimizeConfig:
     beta: float = 0.01  # lift-off weight on every node's z^2, per mm^2 (paper eq. (17))
     beta_end: float = 1.0  # extra weight on the last node's z^2: lift at the stroke's end
     dtype: str = "float32"  # float32 or float64
+    # > canvas.pixels: solve again from the first solution on a canvas this fine (coarse
+    # to fine: edges the 0.94 mm pixels of 128 px cannot place); 0: one resolution
+    refine_pixels: int = 0
 
 
 @dataclass

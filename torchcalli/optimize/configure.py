@@ -49,6 +49,10 @@ def validate(opt: OptimizeConfig, solver: lm.LMConfig) -> None:
         raise TorchcalliError(f"optimize.dtype must be one of {sorted(DTYPES)}, got {opt.dtype!r}")
     if opt.beta < 0 or opt.beta_end < 0:
         raise TorchcalliError("optimize.beta and optimize.beta_end must be >= 0")
+    if isinstance(opt.refine_pixels, bool) or not isinstance(opt.refine_pixels, int):
+        raise TorchcalliError(
+            f"optimize.refine_pixels must be a whole number, got {opt.refine_pixels!r}"
+        )
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,12 @@ def setup(cfg) -> Setup:
     app.schedule.check()
     device = resolve_device(app.device)
     app.canvas.eval_canvas()  # checked now, not after the solve that would use it
+    canvas = app.canvas.canvas()
+    if opt.refine_pixels and not canvas.pixels < opt.refine_pixels <= 1024:
+        raise TorchcalliError(
+            f"optimize.refine_pixels = {opt.refine_pixels}: use 0 (one resolution) or a canvas "
+            f"finer than canvas.pixels = {canvas.pixels}, at most 1024"
+        )
     torch.manual_seed(app.seed)
     brush, effects = build_brush(app.brush), ()
     if app.sim2real.effects:
@@ -91,7 +101,7 @@ def setup(cfg) -> Setup:
         solver=solver,
         brush=brush,
         splat=app.splat,
-        canvas=app.canvas.canvas(),
+        canvas=canvas,
         device=device,
         effects=effects,
     )

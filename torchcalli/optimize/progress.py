@@ -19,16 +19,16 @@ log = logging.getLogger("torchcalli")
 class Progress:
     """One log line per LM iteration and cost curves for TensorBoard."""
 
-    def __init__(self, label: str, prob: Problems, writer=None, every: int = 1):
+    def __init__(self, label: str, prob: Problems, writer=None, every: int = 1, tag: str = "cost"):
         self.label, self.prob, self.writer, self.every = label, prob, writer, every
+        self.tag = tag
         self.t0 = time.perf_counter()
 
     def __call__(self, it: int, x: Tensor, cost: Tensor, running: Tensor) -> None:
         if self.writer is not None:
             for b in range(len(cost)):
-                tag = (
-                    f"cost/stroke{int(self.prob.stroke[b]) + 1:02d}/order{int(self.prob.order[b])}"
-                )
+                stroke, order = int(self.prob.stroke[b]) + 1, int(self.prob.order[b])
+                tag = f"{self.tag}/stroke{stroke:02d}/order{order}"
                 self.writer.add_scalar(tag, float(cost[b]), it)
         if it % self.every == 0:
             log.info(

@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from torchcalli import lm
+from torchcalli.canvas import Canvas
 from torchcalli.chars import Character, load_character
 from torchcalli.errors import TorchcalliError
 from torchcalli.optimize.configure import Setup, aimed_references, schedule_of, setup
@@ -63,8 +65,35 @@ class Solved:
     reasons: list[str]
 
 
-def solve_all(medians, references, dipped, su: Setup, writer, solve: bool) -> Solved:
-    """Solve every (stroke, order) problem; ``dipped`` (one flag per stroke) from the schedules."""
+def refine(prob: Problems, x: Tensor, info: lm.LMInfo, fine, label: str, writer):
+    """The second, finer pass of coarse to fine: the same problems on ``fine`` = (its
+    Setup, the references on its canvas), started from the coarse solution ``x``.
+
+    Returns:
+        x, the LM info (cost: the coarse history, then the fine one, in its own
+        larger units; iterations of both passes) and the fine pixel error.
+    """
+    fine_su, fine_refs = fine
+    prob_f = replace(prob, x0=x, reference=fine_refs.to(prob.reference)[prob.stroke])
+    x_f, info_f = solve_problems(
+        prob_f, fine_su, Progress(f"{label} fine", prob_f, writer, tag="cost_fine")
+    )
+    merged = replace(
+        info_f,
+        cost=torch.cat((info.cost, info_f.cost), dim=1),
+        iterations=info.iterations + info_f.iterations,
+        accepted=info.accepted + info_f.accepted,
+    )
+    err, _ = pixel_error(prob_f, x_f, fine_su.brush, fine_su.canvas, fine_su.splat)
+    return x_f, merged, err
+
+
+def solve_all(medians, references, dipped, su: Setup, writer, solve: bool, fine=None) -> Solved:
+    """Solve every (stroke, order) problem; ``dipped`` (one flag per stroke) from the schedules.
+
+    ``fine``: (Setup, references) of a finer canvas to solve again on (:func:`refine`);
+    the best order of a stroke is then the one of least pixel error there.
+    """
     batched = all(dipped)
     if batched:  # every stroke freshly dipped: all strokes x orders in one batch
         groups = [list(range(len(medians)))]
@@ -82,6 +111,9 @@ def solve_all(medians, references, dipped, su: Setup, writer, solve: bool) -> So
         else:
             x, info = prob.x0, unsolved_info(prob, su)
         err, img = pixel_error(prob, x, su.brush, su.canvas, su.splat)
+        if solve and fine is not None:
+            x, info, err = refine(prob, x, info, fine, label, writer)
+            img = pixel_error(prob, x, su.brush, su.canvas, su.splat)[1]
         if not batched:
             best = err.argmin()
             points = prob.batch.dense(x.reshape(len(x), 3, -1))[best : best + 1]
@@ -196,6 +228,7 @@ def run_characters(
     characters: list[Character], su: Setup, writer, solve: bool, references=None
 ) -> list[Result]:
     t0 = time.perf_counter()
+    given = references
     medians, refs, dipped, spans = [], [], [], []
     for c, ch in enumerate(characters):
         spans.append(range(len(medians), len(medians) + len(ch)))
@@ -209,8 +242,11 @@ def run_characters(
         refs.append(aimed_references(ref.float(), su, su.canvas))
         dipped += schedule_of(ch, su).dipped
     references = torch.cat(refs).to(su.device)
+    fine = None
+    if solve and su.opt.refine_pixels:
+        fine = fine_setup(characters, None if given is None else refs, su)
     t_setup = time.perf_counter() - t0
-    solved = solve_all(medians, references, dipped, su, writer, solve)
+    solved = solve_all(medians, references, dipped, su, writer, solve, fine)
     t_solve = time.perf_counter() - t0 - t_setup
     results = []
     for ch, span in zip(characters, spans, strict=True):
@@ -221,6 +257,23 @@ def run_characters(
         r.metrics["time_s"]["finish"] = total - t_setup - t_solve
         r.metrics["time_s"]["total"] = total
     return results
+
+
+def fine_setup(characters: list[Character], refs: list[Tensor] | None, su: Setup):
+    """(Setup, references) on the ``optimize.refine_pixels`` canvas: the glyphs drawn
+    there (``refs`` None), or the references given on the canvas, resampled."""
+    canvas = Canvas(size_mm=su.canvas.size_mm, pixels=su.opt.refine_pixels)
+    fine_su = replace(su, canvas=canvas)
+    if refs is None:
+        fine = [
+            aimed_references(ch.stroke_masks(canvas).float(), fine_su, canvas) for ch in characters
+        ]
+    else:
+        fine = [
+            F.interpolate(r[None].cpu(), size=canvas.shape, mode="bilinear").clamp(0, 1)[0]
+            for r in refs
+        ]
+    return fine_su, torch.cat(fine).to(su.device)
 
 
 def unsolved_info(prob: Problems, su: Setup) -> lm.LMInfo:
