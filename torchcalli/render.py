@@ -171,6 +171,11 @@ class Splats:
     amplitude: Tensor
 
 
+def astuple_splats(splats: Splats) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """(means, axis, sigma, amplitude), the fields in order."""
+    return splats.means, splats.axis, splats.sigma, splats.amplitude
+
+
 def splats_per_mark(shape: str, cfg: SplatConfig) -> int:
     """K: one splat for a disc, ``cfg.teardrop_splats`` for a teardrop."""
     return 1 if shape == DISC else int(cfg.teardrop_splats)
@@ -407,29 +412,57 @@ def _pixel_span(first: Tensor, last: Tensor, canvas: Canvas) -> tuple[Tensor, Te
     return ix, iy
 
 
-def splat_windows(splats: Splats, canvas: Canvas, cfg: SplatConfig | None = None) -> SplatWindows:
+def splat_windows(
+    splats: Splats,
+    canvas: Canvas,
+    cfg: SplatConfig | None = None,
+    problem: Tensor | None = None,
+    batch: int | None = None,
+) -> SplatWindows:
     """Per-splat pixel windows (detached; their placement has zero derivative).
 
     Args:
         splats: (B, G) splats.
         canvas: the raster.
         cfg: splat settings (``cutoff``).
+        problem, batch: (B,) long, the image each row of splats paints into, of
+            ``batch`` images (None: row b paints image b).
     Returns:
         :class:`SplatWindows`, sized by the largest cut-off box of the batch.
     """
     cfg = as_splat_config(cfg)
     H, W = canvas.shape
     B = splats.amplitude.shape[0]
+    problem, batch = _problems(problem, batch, B, splats.means.device)
     box = cutoff_boxes(splats, cfg.cutoff, canvas)  # (B, G, 2, 2)
     first, last = box[..., 0, :], box[..., 1, :]
     ix, iy = _pixel_span(first, last, canvas)  # (B, G, Px), (B, G, Py)
     in_x = in_box(ix, first[..., :1], last[..., :1], W)
     in_y = in_box(iy, first[..., 1:], last[..., 1:], H)
     mask = in_y.unsqueeze(-1) & in_x.unsqueeze(-2)
-    b = torch.arange(B, device=ix.device).view(B, 1, 1, 1)
-    flat = b * (H * W) + iy.unsqueeze(-1) * W + ix.unsqueeze(-2)
-    index = torch.where(mask, flat, torch.full_like(flat, B * H * W))
+    flat = problem.view(B, 1, 1, 1) * (H * W) + iy.unsqueeze(-1) * W + ix.unsqueeze(-2)
+    index = torch.where(mask, flat, torch.full_like(flat, batch * H * W))
     return SplatWindows(ix, iy, mask, index)
+
+
+def _problems(problem: Tensor | None, batch: int | None, rows: int, device) -> tuple[Tensor, int]:
+    if problem is None:
+        return torch.arange(rows, device=device), rows
+    return problem, int(batch)
+
+
+#: Windows come in this many sizes: the marks (or splats), sorted by the side of their
+#: cut-off box, go in equal shares, each share's windows as large as its largest box,
+#: not as the batch's (a few wide marks of one stroke made every window of a
+#: 16-character batch as large as theirs).
+SIZE_GROUPS = 4
+
+
+def size_groups(first: Tensor, last: Tensor, canvas: Canvas) -> list[Tensor]:
+    """Rows grouped by window size: inclusive pixel ranges (N, 2) -> index tensors."""
+    first = first.clamp(min=0)
+    side = (last.clamp(max=canvas.pixels - 1) - first + 1).amax(-1)
+    return [g for g in side.argsort().chunk(SIZE_GROUPS) if g.numel()]
 
 
 def window_density(splats: Splats, windows: SplatWindows, canvas: Canvas) -> Tensor:
@@ -504,7 +537,12 @@ class MarkWindows:
 
 
 def mark_windows(
-    splats: Splats, per_mark: int, canvas: Canvas, cfg: SplatConfig | None = None
+    splats: Splats,
+    per_mark: int,
+    canvas: Canvas,
+    cfg: SplatConfig | None = None,
+    problem: Tensor | None = None,
+    batch: int | None = None,
 ) -> MarkWindows:
     """Windows covering all cut-off boxes of each mark's K splats (detached).
 
@@ -513,6 +551,7 @@ def mark_windows(
         per_mark: K.
         canvas: the raster.
         cfg: splat settings (``cutoff``).
+        problem, batch: as :func:`splat_windows`.
     Returns:
         :class:`MarkWindows`, sized by the largest mark of the batch.
     """
@@ -521,6 +560,7 @@ def mark_windows(
     B, G = splats.amplitude.shape
     M, K = G // per_mark, per_mark
     device = splats.means.device
+    problem, batch = _problems(problem, batch, B, device)
     box = cutoff_boxes(splats, cfg.cutoff, canvas).reshape(B, M, K, 2, 2)
     first, last = box[..., 0, :], box[..., 1, :]  # (B, M, K, 2)
     # one block per mark covering the union of its splats' boxes
@@ -529,10 +569,9 @@ def mark_windows(
     in_y = in_box(iy.unsqueeze(2), first[..., 1:], last[..., 1:], H)
     mask = in_y.unsqueeze(-1) & in_x.unsqueeze(-2)
     on_x, on_y = (ix >= 0) & (ix < W), (iy >= 0) & (iy < H)
-    b = torch.arange(B, device=device).view(B, 1, 1, 1)
-    flat = b * (H * W) + iy.unsqueeze(-1) * W + ix.unsqueeze(-2)
+    flat = problem.view(B, 1, 1, 1) * (H * W) + iy.unsqueeze(-1) * W + ix.unsqueeze(-2)
     on = on_y.unsqueeze(-1) & on_x.unsqueeze(-2)
-    index = torch.where(on, flat, torch.full_like(flat, B * H * W))
+    index = torch.where(on, flat, torch.full_like(flat, batch * H * W))
     return MarkWindows(ix, iy, mask, index)
 
 
@@ -612,15 +651,27 @@ def rasterize_jacobian(
     H, W = canvas.shape
     B, G = splats.amplitude.shape
     C = tangents.shape[-1]
+    K = per_mark
+    M = G // K
     with torch.no_grad():
-        windows = mark_windows(splats, per_mark, canvas, cfg)
-        _, M, K, Py, Px = windows.mask.shape
-        rho, partials = _density_partials(splats, windows, canvas)
-        lhs = partials.permute(0, 1, 3, 4, 2, 5).reshape(B * M, Py * Px, K * SPLAT_PARAMS)
+        # one row per mark, the rows in groups of like window size
+        marks = Splats(*(t.reshape((B * M, K) + t.shape[2:]) for t in astuple_splats(splats)))
         rhs = tangents.reshape(B * M, K * SPLAT_PARAMS, C)
-        d_win = torch.bmm(lhs, rhs)  # (B M, Py Px, C)
-        index = windows.index.reshape(-1)
-        density = rho.new_zeros(B * H * W + 1).index_add(0, index, rho.sum(dim=2).reshape(-1))
+        box = cutoff_boxes(marks, cfg.cutoff, canvas)  # (B M, K, 2, 2)
+        parts = []
+        for rows in size_groups(box[..., 0, :].amin(1), box[..., 1, :].amax(1), canvas):
+            mine = Splats(*(t[rows] for t in astuple_splats(marks)))
+            windows = mark_windows(mine, K, canvas, cfg, problem=rows // M, batch=B)
+            n, _, _, Py, Px = windows.mask.shape
+            rho, partials = _density_partials(mine, windows, canvas)
+            lhs = partials.permute(0, 1, 3, 4, 2, 5).reshape(n, Py * Px, K * SPLAT_PARAMS)
+            d_win = torch.bmm(lhs, rhs[rows])  # (n, Py Px, C)
+            parts.append((windows.index.reshape(-1), rho.sum(dim=2).reshape(-1), d_win))
+        index = torch.cat([p[0] for p in parts])
+        d_win = torch.cat([p[2].reshape(-1, C) for p in parts])
+        density = d_win.new_zeros(B * H * W + 1).index_add(
+            0, index, torch.cat([p[1] for p in parts])
+        )
         # d ink = exp(-D) dD, applied on the windows (fewer entries than the image)
         d_win = d_win.reshape(-1, C) * torch.exp(-density[index]).unsqueeze(-1)
         ink = ink_from_density(density[:-1]).reshape(B, H, W)
@@ -665,10 +716,18 @@ def ink_from_density(density: Tensor) -> Tensor:
 
 
 def _rasterize(splats: Splats, canvas: Canvas, cfg: SplatConfig) -> Tensor:
-    windows = splat_windows(splats, canvas, cfg)
-    density = scatter_pixels(window_density(splats, windows, canvas), windows, canvas)
-    B = splats.amplitude.shape[0]
-    return ink_from_density(density.reshape((B,) + canvas.shape))
+    B, G = splats.amplitude.shape
+    H, W = canvas.shape
+    # one row per splat, the rows in groups of like window size
+    one = Splats(*(t.reshape((B * G, 1) + t.shape[2:]) for t in astuple_splats(splats)))
+    box = cutoff_boxes(one, cfg.cutoff, canvas)[:, 0]  # (B G, 2, 2)
+    density = splats.means.new_zeros(B * H * W + 1)
+    for rows in size_groups(box[:, 0], box[:, 1], canvas):
+        mine = Splats(*(t[rows] for t in astuple_splats(one)))
+        windows = splat_windows(mine, canvas, cfg, problem=rows // G, batch=B)
+        values = window_density(mine, windows, canvas).reshape(-1)
+        density = density.index_add(0, windows.index.reshape(-1), values)
+    return ink_from_density(density[:-1].reshape((B,) + canvas.shape))
 
 
 def rasterize(splats: Splats, canvas: Canvas, cfg: SplatConfig | None = None) -> Tensor:
