@@ -53,6 +53,8 @@ Fast path and reference
 :func:`rasterize` evaluates each splat only on the pixels whose centres lie in
 its cut-off box: the bounding box of the ellipse where its density has fallen to
 ``cutoff`` (``q = 2 ln(a / cutoff)``); results are scattered into the image.
+Windows come in :data:`SIZE_GROUPS` sizes, each fitting the largest box among a
+share of the splats sorted by box size.
 :func:`rasterize_dense` of ``tests/reference.py`` evaluates every splat against every
 pixel; with ``truncate=True`` it applies the same cut-off boxes and equals the
 fast path, forward and backward (gsplat keeps such a pure-torch reference).
@@ -171,7 +173,7 @@ class Splats:
     amplitude: Tensor
 
 
-def astuple_splats(splats: Splats) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+def _fields(splats: Splats) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """(means, axis, sigma, amplitude), the fields in order."""
     return splats.means, splats.axis, splats.sigma, splats.amplitude
 
@@ -458,7 +460,7 @@ def _problems(problem: Tensor | None, batch: int | None, rows: int, device) -> t
 SIZE_GROUPS = 4
 
 
-def size_groups(first: Tensor, last: Tensor, canvas: Canvas) -> list[Tensor]:
+def _size_groups(first: Tensor, last: Tensor, canvas: Canvas) -> list[Tensor]:
     """Rows grouped by window size: inclusive pixel ranges (N, 2) -> index tensors."""
     first = first.clamp(min=0)
     side = (last.clamp(max=canvas.pixels - 1) - first + 1).amax(-1)
@@ -628,7 +630,8 @@ def rasterize_jacobian(
 ) -> tuple[Tensor, ...]:
     """Ink and its Jacobian, given the splats' Jacobian in some parameters.
 
-    Each mark's K splats are evaluated on one window; the chain rule
+    Each mark's K splats are evaluated on one window (windows in
+    :data:`SIZE_GROUPS` sizes, :func:`_size_groups`); the chain rule
     ``dD/dx = sum_k sum_p d rho_k / d s_p  d s_p / dx`` is one batched matmul
     per mark (inner size 7 K), scattered into the pixels the window covers.
 
@@ -655,12 +658,12 @@ def rasterize_jacobian(
     M = G // K
     with torch.no_grad():
         # one row per mark, the rows in groups of like window size
-        marks = Splats(*(t.reshape((B * M, K) + t.shape[2:]) for t in astuple_splats(splats)))
+        marks = Splats(*(t.reshape((B * M, K) + t.shape[2:]) for t in _fields(splats)))
         rhs = tangents.reshape(B * M, K * SPLAT_PARAMS, C)
         box = cutoff_boxes(marks, cfg.cutoff, canvas)  # (B M, K, 2, 2)
         parts = []
-        for rows in size_groups(box[..., 0, :].amin(1), box[..., 1, :].amax(1), canvas):
-            mine = Splats(*(t[rows] for t in astuple_splats(marks)))
+        for rows in _size_groups(box[..., 0, :].amin(1), box[..., 1, :].amax(1), canvas):
+            mine = Splats(*(t[rows] for t in _fields(marks)))
             windows = mark_windows(mine, K, canvas, cfg, problem=rows // M, batch=B)
             n, _, _, Py, Px = windows.mask.shape
             rho, partials = _density_partials(mine, windows, canvas)
@@ -719,11 +722,11 @@ def _rasterize(splats: Splats, canvas: Canvas, cfg: SplatConfig) -> Tensor:
     B, G = splats.amplitude.shape
     H, W = canvas.shape
     # one row per splat, the rows in groups of like window size
-    one = Splats(*(t.reshape((B * G, 1) + t.shape[2:]) for t in astuple_splats(splats)))
+    one = Splats(*(t.reshape((B * G, 1) + t.shape[2:]) for t in _fields(splats)))
     box = cutoff_boxes(one, cfg.cutoff, canvas)[:, 0]  # (B G, 2, 2)
     density = splats.means.new_zeros(B * H * W + 1)
-    for rows in size_groups(box[:, 0], box[:, 1], canvas):
-        mine = Splats(*(t[rows] for t in astuple_splats(one)))
+    for rows in _size_groups(box[:, 0], box[:, 1], canvas):
+        mine = Splats(*(t[rows] for t in _fields(one)))
         windows = splat_windows(mine, canvas, cfg, problem=rows // G, batch=B)
         values = window_density(mine, windows, canvas).reshape(-1)
         density = density.index_add(0, windows.index.reshape(-1), values)
