@@ -453,18 +453,24 @@ def _problems(problem: Tensor | None, batch: int | None, rows: int, device) -> t
     return problem, int(batch)
 
 
-#: Windows come in this many sizes: the marks (or splats), sorted by the side of their
-#: cut-off box, go in equal shares, each share's windows as large as its largest box,
-#: not as the batch's (a few wide marks of one stroke made every window of a
-#: 16-character batch as large as theirs).
+#: Windows come in up to this many sizes: the marks (or splats), sorted by the side of
+#: their cut-off box, go in equal shares of at least GROUP_ROWS, each share's windows
+#: as large as its largest box, not as the batch's (a few wide marks of one stroke made
+#: every window of a 16-character batch as large as theirs). A smaller batch is one
+#: share: there a call costs its ops, not its pixels.
 SIZE_GROUPS = 4
+GROUP_ROWS = 512
+
+
+def _group_count(rows: int) -> int:
+    return max(1, min(SIZE_GROUPS, rows // GROUP_ROWS))
 
 
 def _size_groups(first: Tensor, last: Tensor, canvas: Canvas) -> list[Tensor]:
     """Rows grouped by window size: inclusive pixel ranges (N, 2) -> index tensors."""
     first = first.clamp(min=0)
     side = (last.clamp(max=canvas.pixels - 1) - first + 1).amax(-1)
-    return [g for g in side.argsort().chunk(SIZE_GROUPS) if g.numel()]
+    return list(side.argsort().chunk(_group_count(first.shape[0])))
 
 
 def window_density(splats: Splats, windows: SplatWindows, canvas: Canvas) -> Tensor:
@@ -657,18 +663,23 @@ def rasterize_jacobian(
     K = per_mark
     M = G // K
     with torch.no_grad():
-        # one row per mark, the rows in groups of like window size
+        # one row per mark, the rows in groups of like window size (a small batch: one)
         marks = Splats(*(t.reshape((B * M, K) + t.shape[2:]) for t in _fields(splats)))
         rhs = tangents.reshape(B * M, K * SPLAT_PARAMS, C)
-        box = cutoff_boxes(marks, cfg.cutoff, canvas)  # (B M, K, 2, 2)
+        every = torch.arange(B * M, device=rhs.device)
+        if _group_count(B * M) > 1:
+            box = cutoff_boxes(marks, cfg.cutoff, canvas)  # (B M, K, 2, 2)
+            groups = _size_groups(box[..., 0, :].amin(1), box[..., 1, :].amax(1), canvas)
+        else:
+            groups = [every]
         parts = []
-        for rows in _size_groups(box[..., 0, :].amin(1), box[..., 1, :].amax(1), canvas):
-            mine = Splats(*(t[rows] for t in _fields(marks)))
+        for rows in groups:
+            mine = marks if rows is every else Splats(*(t[rows] for t in _fields(marks)))
             windows = mark_windows(mine, K, canvas, cfg, problem=rows // M, batch=B)
             n, _, _, Py, Px = windows.mask.shape
             rho, partials = _density_partials(mine, windows, canvas)
             lhs = partials.permute(0, 1, 3, 4, 2, 5).reshape(n, Py * Px, K * SPLAT_PARAMS)
-            d_win = torch.bmm(lhs, rhs[rows])  # (n, Py Px, C)
+            d_win = torch.bmm(lhs, rhs if rows is every else rhs[rows])  # (n, Py Px, C)
             parts.append((windows.index.reshape(-1), rho.sum(dim=2).reshape(-1), d_win))
         index = torch.cat([p[0] for p in parts])
         d_win = torch.cat([p[2].reshape(-1, C) for p in parts])
@@ -721,6 +732,10 @@ def ink_from_density(density: Tensor) -> Tensor:
 def _rasterize(splats: Splats, canvas: Canvas, cfg: SplatConfig) -> Tensor:
     B, G = splats.amplitude.shape
     H, W = canvas.shape
+    if _group_count(B * G) == 1:  # a small batch: the windows of all splats at once
+        windows = splat_windows(splats, canvas, cfg)
+        density = scatter_pixels(window_density(splats, windows, canvas), windows, canvas)
+        return ink_from_density(density.reshape((B,) + canvas.shape))
     # one row per splat, the rows in groups of like window size
     one = Splats(*(t.reshape((B * G, 1) + t.shape[2:]) for t in _fields(splats)))
     box = cutoff_boxes(one, cfg.cutoff, canvas)[:, 0]  # (B G, 2, 2)
