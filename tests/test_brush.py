@@ -516,5 +516,20 @@ def test_a_new_brush_is_one_registration(monkeypatch):
     fat = tc.simulate([stroke], FatConfig(radius_mm=4.0)).sum()
     thin = tc.simulate([stroke], FatConfig(radius_mm=1.0)).sum()
     assert fat > 2 * thin > 0
+    # and the optimiser writes with it (its Jacobian through torch.func: no
+    # footprint_tangents of its own)
+    from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
+    from torchcalli.lm import LMConfig
+
+    cfg = AppConfig(
+        device="cpu",
+        tensorboard=False,
+        brush=FatConfig(radius_mm=2.0),
+        canvas=CanvasConfig(pixels=64, eval_pixels=96),
+        optimize=OptimizeConfig(orders=[3], samples=20, draw_samples=40),
+        solver=LMConfig(max_iters=6),
+    )
+    iou = tc.optimize_character("一", cfg).metrics["iou"]
+    assert iou["optimized"] > iou["initial"]
     with pytest.raises(TorchcalliError, match="use brush=dynamic or brush=fat or brush=simple"):
         to_app_config({"brush": {"kind": "round"}})
