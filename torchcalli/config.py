@@ -86,7 +86,9 @@ class OptimizeConfig:
     beta_end: float = 1.0  # extra weight on the last node's z^2: lift at the stroke's end
     dtype: str = "float32"  # float32 or float64
     # > canvas.pixels: solve again from the first solution on a canvas this fine (coarse
-    # to fine: edges the 0.94 mm pixels of 128 px cannot place); 0: one resolution
+    # to fine: edges the 0.94 mm pixels of 128 px cannot place), where each stroke's
+    # order is chosen (metrics' per-stroke pixel_error is then that canvas'); 0: one
+    # resolution
     refine_pixels: int = 0
 
 
