@@ -337,23 +337,26 @@ class DynamicBrush:
             check_init_state(init_state, points)
             dtheta0 = tangents.new_zeros(tangents.shape[:2])
 
-        def relaxed(coeffs, start, k, scale=1.0, z_max=None):
-            zc = z if z_max is None else torch.clamp(z, max=z_max)
-            dzc = dz if z_max is None else torch.where(z <= z_max, dz, 0.0)
-            f = _polyval(coeffs, zc)
-            on = (z > 0) & (f > 0)
-            target = torch.where(on, scale * f, 0.0)
-            dtarget = torch.where(on, scale * _slope(coeffs, zc) * dzc, 0.0)
-            if k is None:
-                return target, dtarget
-            flat = dtarget.flatten(0, 1)
-            return self._relax(target, start, k), self._relax(
-                flat, flat.new_zeros(flat.shape[0]), k
-            ).reshape(dtarget.shape)
+        def tangent(value: Tensor, coeffs, zc: Tensor, dzc: Tensor, scale: float = 1.0):
+            # Width, Drag, Offset are relu'd polynomials, 0 when lifted: their slope
+            # passes where the value is > 0
+            return torch.where(value > 0, scale * _slope(coeffs, zc) * dzc, 0.0)
 
-        w, dw = relaxed(self.width_coeffs, init_state[:, 3], self.inertia_width)
-        d, dd = relaxed(self.drag_coeffs, init_state[:, 4], self.inertia_drag)
-        off, doff = relaxed(self.offset_coeffs, None, None, self.offset_scale, self.offset_z_max)
+        def relax(target: Tensor, dtarget: Tensor, start: Tensor, k: float):
+            flat = dtarget.flatten(0, 1)  # the recurrence is linear: tangents start at 0
+            d_relaxed = self._relax(flat, flat.new_zeros(flat.shape[0]), k)
+            return self._relax(target, start, k), d_relaxed.reshape(dtarget.shape)
+
+        width, drag, off = self.width(z), self.drag(z), self.offset(z)
+        w, dw = relax(
+            width, tangent(width, self.width_coeffs, z, dz), init_state[:, 3], self.inertia_width
+        )
+        d, dd = relax(
+            drag, tangent(drag, self.drag_coeffs, z, dz), init_state[:, 4], self.inertia_drag
+        )
+        zc = torch.clamp(z, max=self.offset_z_max)
+        dzc = torch.where(z <= self.offset_z_max, dz, 0.0)
+        doff = tangent(off, self.offset_coeffs, zc, dzc, self.offset_scale)
         theta0 = init_state[:, 6]
         v0 = torch.stack((torch.cos(theta0), torch.sin(theta0)), dim=-1)
         dv0 = torch.stack((-v0[:, 1], v0[:, 0]), dim=-1) * dtheta0[..., None]

@@ -58,7 +58,6 @@ class Solved:
     stroke: Tensor  # (B,) global stroke index
     order: Tensor  # (B,)
     error: Tensor  # (B,) final sum of squared pixel differences
-    image: Tensor  # (B, H, W)
     cost: Tensor  # (B, T+1)
     iterations: Tensor  # (B,)
     converged: Tensor  # (B,)
@@ -110,10 +109,10 @@ def solve_all(medians, references, dipped, su: Setup, writer, solve: bool, fine=
             x, info = solve_problems(prob, su, progress)
         else:
             x, info = prob.x0, unsolved_info(prob, su)
-        err, img = pixel_error(prob, x, su.brush, su.canvas, su.splat)
         if solve and fine is not None:
             x, info, err = refine(prob, x, info, fine, label, writer)
-            img = pixel_error(prob, x, su.brush, su.canvas, su.splat)[1]
+        else:
+            err, _ = pixel_error(prob, x, su.brush, su.canvas, su.splat)
         if not batched:
             best = err.argmin()
             points = prob.batch.dense(x.reshape(len(x), 3, -1))[best : best + 1]
@@ -123,23 +122,22 @@ def solve_all(medians, references, dipped, su: Setup, writer, solve: bool, fine=
                 if prob.init_state is not None
                 else None,
             )[1][:, -1]
-        parts.append((prob, x, info, err, img))
-    t_max = max(info.cost.shape[1] for _, _, info, _, _ in parts)
+        parts.append((prob, x, info, err))
+    t_max = max(info.cost.shape[1] for _, _, info, _ in parts)
 
     def pad(c: Tensor) -> Tensor:
         return torch.cat([c, c[:, -1:].expand(-1, t_max - c.shape[1])], dim=1)
 
     return Solved(
-        x=torch.cat([x for _, x, _, _, _ in parts]),
+        x=torch.cat([x for _, x, _, _ in parts]),
         x0=torch.cat([p.x0 for p, *_ in parts]),
         stroke=torch.cat([p.stroke for p, *_ in parts]),
         order=torch.cat([p.order for p, *_ in parts]),
-        error=torch.cat([e for *_, e, _ in parts]),
-        image=torch.cat([i for *_, i in parts]),
-        cost=torch.cat([pad(info.cost) for _, _, info, _, _ in parts]),
-        iterations=torch.cat([info.iterations for _, _, info, _, _ in parts]),
-        converged=torch.cat([info.converged for _, _, info, _, _ in parts]),
-        reasons=sum((info.reason_names() for _, _, info, _, _ in parts), []),
+        error=torch.cat([e for *_, e in parts]),
+        cost=torch.cat([pad(info.cost) for _, _, info, _ in parts]),
+        iterations=torch.cat([info.iterations for _, _, info, _ in parts]),
+        converged=torch.cat([info.converged for _, _, info, _ in parts]),
+        reasons=sum((info.reason_names() for _, _, info, _ in parts), []),
     )
 
 
