@@ -97,12 +97,16 @@ def test_loader_returns_what_was_optimised(whole):
         assert torch.equal(item["masks"], (r.reference.clamp(0, 1) * 255).round() / 255)
         assert item["metrics"]["iou"] == r.metrics["iou"]  # what optimize_character gives
         assert item["metrics"]["strokes"] == r.metrics["strokes"]
-        for s, n in enumerate(r.orders.tolist()):
-            assert item["node_mask"][s].sum() == n + 1
+        for s, (n, cut) in enumerate(zip(r.orders.tolist(), r.stroke_breaks(), strict=True)):
+            assert item["node_mask"][s].sum() == (len(cut) - 1) * n + 1  # P N + 1 columns
+            assert item["breaks"][s, : len(cut)].tolist() == list(cut)
     batch = next(iter(DataLoader(ds, batch_size=len(CHARS), collate_fn=collate)))
     strokes = [len(ds[i]["orders"]) for i in range(len(ds))]
     s = max(strokes)
-    assert batch["nodes"].shape == (len(CHARS), s, 3, 9)
+    width = max(ds[i]["nodes"].shape[-1] for i in range(len(ds)))  # 9, more for pieces
+    assert batch["nodes"].shape == (len(CHARS), s, 3, width)
+    assert batch["node_mask"].shape == (len(CHARS), s, width)
+    assert batch["breaks"].shape[:2] == (len(CHARS), s)
     assert batch["trajectory"].shape[:2] == (len(CHARS), s)
     assert batch["masks"].shape[:2] == (len(CHARS), s)
     assert batch["stroke_mask"].sum(1).tolist() == strokes

@@ -166,6 +166,10 @@ def test_non_converged_batch_is_reported_not_raised():
         ({"refine_pixels": 32}, "finer than canvas.pixels = 64"),
         ({"refine_pixels": 2048}, "at most 1024"),
         ({"refine_pixels": 1.5}, "whole number"),
+        ({"piece_orders": []}, "optimize.piece_orders is empty"),
+        ({"piece_orders": [2]}, "optimize.piece_orders \\[2\\] out of range"),
+        ({"split_angle": 0.0}, "optimize.split_angle must be in"),
+        ({"split_angle": 200.0}, "optimize.split_angle must be in"),
     ],
 )
 def test_bad_settings(opt, match):
@@ -281,3 +285,44 @@ def test_coarse_to_fine_is_never_worse_at_512_px():
         assert b.cost.shape[1] > a.cost.shape[1]  # the fine pass's history follows
     assert min(gains) >= 0, gains
     assert max(gains) > 0.005, gains
+
+
+def test_a_hooked_stroke_in_pieces_matches_better_than_one_polynomial(tmp_path):
+    # 飞's first stroke turns twice by more than 45 degrees: in pieces it follows the
+    # hook that one polynomial of the same node budget cuts across
+    base = dict(orders=[3, 4, 5], piece_orders=[3, 4], samples=40, draw_samples=40)
+    solver = LMConfig(max_iters=15)
+    runs = {}
+    for angle in (45.0, 180.0):
+        cfg = AppConfig(
+            device="cpu",
+            tensorboard=False,
+            canvas=CanvasConfig(pixels=96, eval_pixels=256),
+            optimize=OptimizeConfig(split_angle=angle, **base),
+            solver=solver,
+        )
+        runs[angle] = optimize_character("飞", cfg)
+    split, whole = runs[45.0], runs[180.0]
+    assert [len(b) - 1 for b in split.stroke_breaks()][0] >= 2
+    assert all(b == (0.0, 1.0) for b in whole.stroke_breaks())
+    assert [st["pieces"] for st in split.metrics["strokes"]] == [
+        len(b) - 1 for b in split.stroke_breaks()
+    ]
+    first = split.metrics["strokes"][0]
+    assert first["iou_512"] > whole.metrics["strokes"][0]["iou_512"] + 0.02
+    assert split.metrics["iou_512"]["optimized"] > whole.metrics["iou_512"]["optimized"]
+    # the trajectory is the nodes in pieces (test_traj: a junction node is shared)
+    from torchcalli.optimize.evaluate import dense
+
+    points = dense(split.nodes, split.orders, 40, split.stroke_breaks())
+    assert torch.equal(points, split.trajectory)
+    # the file keeps the pieces; a result written before pieces reads as one polynomial
+    back = Result.load(split.save(tmp_path / "r.pt"))
+    assert back.breaks == split.breaks
+    assert [n.shape[1] for n in back.node_list()] == [
+        (len(b) - 1) * int(n) + 1 for n, b in zip(split.orders, split.stroke_breaks(), strict=True)
+    ]
+    old = {k: v for k, v in torch.load(tmp_path / "r.pt", weights_only=True).items()}
+    del old["breaks"]
+    torch.save(old, tmp_path / "old.pt")
+    assert Result.load(tmp_path / "old.pt").stroke_breaks() == [(0.0, 1.0)] * len(split.orders)

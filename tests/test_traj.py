@@ -13,11 +13,15 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.traj import (
     MAX_ORDER,
     MIN_ORDER,
+    ONE_PIECE,
     OrderBatch,
     barycentric_weights,
     cgl_nodes,
+    corner_breaks,
     interpolation_matrix,
     nodes_from_median,
+    piece_columns,
+    piece_matrix,
     sample_times,
 )
 
@@ -166,3 +170,58 @@ def test_nodes_from_median_errors():
         nodes_from_median(bad, 4, 2.25)
     with pytest.raises(TorchcalliError, match="order n must be >= 1"):
         nodes_from_median(torch.zeros(3, 2), 0, 2.25)
+
+
+def test_corner_breaks_split_where_the_median_turns():
+    # an L: 30 mm right, then 20 mm down (a 90 degree corner), then 10 mm on down
+    median = torch.tensor([[0.0, 0.0], [30.0, 0.0], [30.0, 20.0], [30.0, 30.0]])
+    assert corner_breaks(median, 45.0) == pytest.approx((0.0, 0.5, 1.0))
+    assert corner_breaks(median, 100.0) == ONE_PIECE  # the corner turns by only 90
+    assert corner_breaks(median, 180.0) == ONE_PIECE
+    repeated = torch.tensor([[0.0, 0.0], [30.0, 0.0], [30.0, 0.0], [30.0, 30.0]])
+    assert corner_breaks(repeated, 45.0) == pytest.approx((0.0, 0.5, 1.0))
+    assert corner_breaks(torch.tensor([[0.0, 0.0], [1.0, 1.0]]), 45.0) == ONE_PIECE
+
+
+@pytest.mark.parametrize("n", [3, 5])
+def test_pieces_follow_a_corner_with_a_node_on_it(n):
+    median = torch.tensor([[0.0, 0.0], [30.0, 0.0], [30.0, 30.0]], dtype=torch.float64)
+    cut = corner_breaks(median, 45.0)
+    nodes = nodes_from_median(median, n, 2.0, cut)
+    assert nodes.shape == (3, piece_columns(n, cut)) == (3, 2 * n + 1)
+    assert torch.allclose(nodes[:2, n], torch.tensor([30.0, 0.0], dtype=torch.float64))
+    m = 101
+    mat = piece_matrix(n, m, cut)
+    assert torch.allclose(mat.sum(1), torch.ones(m, dtype=torch.float64))
+    path = mat @ nodes.T  # (M, 3)
+    # each piece is a straight run of the median: the interpolant is exact on it
+    first, second = path[:, 1].abs() < 1e-9, (path[:, 0] - 30.0).abs() < 1e-9
+    assert bool((first | second).all())
+    assert torch.allclose(path[0, :2], median[0]) and torch.allclose(path[-1, :2], median[-1])
+    # sample 50 is at tau = 0.5, the break: the corner itself, one-hot on the shared node
+    assert torch.allclose(path[50, :2], median[1])
+    assert mat[50].tolist() == torch.eye(2 * n + 1, dtype=torch.float64)[n].tolist()
+    # one piece is the plain interpolation matrix
+    assert torch.equal(piece_matrix(n, m, ONE_PIECE), interpolation_matrix(n, m))
+
+
+def test_order_batch_with_pieces_pads_to_the_widest():
+    cut = (0.0, 0.25, 1.0)
+    batch = OrderBatch.build([8, 5], 40, breaks=[ONE_PIECE, cut], dtype=torch.float64)
+    assert batch.matrix.shape == (2, 40, 11) and batch.n_max == 10
+    assert batch.mask.sum(1).tolist() == [9, 11]
+    assert torch.equal(batch.matrix[1], piece_matrix(5, 40, cut))
+    assert torch.equal(batch.matrix[0, :, :9], interpolation_matrix(8, 40))
+    assert not bool(batch.matrix[0, :, 9:].any())
+    for bad in [(0.0, 0.5), (0.0, 0.6, 0.6, 1.0), (0.1, 1.0)]:
+        with pytest.raises(TorchcalliError, match="breaks must rise"):
+            OrderBatch.build([5], 40, breaks=[bad])
+
+
+def test_corner_breaks_leave_out_pieces_too_short_to_sample():
+    # two vertices of one turn 1 mm apart, and a 1 mm hook at the end
+    median = torch.tensor([[0.0, 0.0], [40.0, 0.0], [40.5, 0.5], [40.5, 40.0], [41.5, 40.0]])
+    length = 40.0 + 0.5**0.5 + 39.5 + 1.0
+    assert len(corner_breaks(median, 30.0)) == 5
+    cut = corner_breaks(median, 30.0, min_share=0.05)
+    assert cut == pytest.approx((0.0, 40.0 / length, 1.0))

@@ -78,8 +78,17 @@ class OptimizeConfig:
 
     enabled: bool = True  # False: write reference and initial images and trajectories only
     orders: list[int] = field(default_factory=lambda: list(range(MIN_ORDER, MAX_ORDER + 1)))
-    samples: int = 50  # dense samples per stroke while optimising (the paper's code)
-    draw_samples: int = 200  # dense samples of the exported trajectory (the paper's code)
+    # a stroke whose median turns by more than this (degrees) at a vertex is split there
+    # into pieces, each its own CGL polynomial, joined at a shared node (hooks and corners
+    # one polynomial of order <= 8 cannot follow); 180: never split
+    split_angle: float = 45.0
+    piece_orders: list[int] = field(default_factory=lambda: [3, 4, 5])  # of a split stroke
+    # dense samples per stroke while optimising, and of the exported trajectory. The
+    # splat ink of a stroke depends on how densely its marks lie, so the two are equal:
+    # the paper's code optimised at 50 and drew at 200, and the 200 drew every stroke
+    # wider than optimised (思 at 512 px: IoU 0.884 against 0.913 drawn at 50)
+    samples: int = 80
+    draw_samples: int = 80
     z0: float = 2.25  # initial press depth, mm (the paper's code)
     z_max: float = 12.0  # upper bound on node press depth, mm
     beta: float = 0.01  # lift-off weight on every node's z^2, per mm^2 (paper eq. (17))

@@ -140,8 +140,10 @@ def _trajectory_json(result) -> str:
         "strokes": result.trajectory.cpu().tolist(),  # (S, M, 3): x, y, z per sample
         "t_s": result.times.cpu().tolist(),  # (S, M)
         "schedule": result.schedule.to_dict(),  # dipped before each stroke, writing speed
-        "orders": result.orders.cpu().tolist(),  # (S,)
-        "nodes_mm": [n.cpu().tolist() for n in result.node_list()],  # per stroke (3, N+1)
+        "orders": result.orders.cpu().tolist(),  # (S,) of each piece
+        # per stroke: where its pieces meet, in normalised time ([0, 1]: one polynomial)
+        "breaks": [list(b) for b in result.stroke_breaks()],
+        "nodes_mm": [n.cpu().tolist() for n in result.node_list()],  # per stroke (3, P N + 1)
     }
     return json.dumps(doc, ensure_ascii=False)
 

@@ -9,6 +9,12 @@ Time: the stroke runs over normalised time tau in [0, 1]; Chebyshev time is
 t = 1 - 2 tau, so node k = 0 (t = 1) is the start of the stroke and node N
 (t = -1) its end. The M dense samples are evenly spaced in tau, and evaluating
 them is one matmul with a fixed barycentric matrix (M, N+1) (paper eq. (13)).
+
+Pieces: a stroke whose median turns sharply (a hook, a corner) can be split there
+into P pieces over tau intervals [b_i, b_(i+1)] (``breaks`` b_0 = 0 < ... < b_P =
+1), each its own order-N CGL polynomial. Neighbouring pieces share the node at
+their junction, so position is continuous: P N + 1 node columns, piece i owning
+columns i N .. i N + N. ``breaks = (0, 1)`` is the one polynomial above.
 """
 
 from __future__ import annotations
@@ -30,12 +36,19 @@ __all__ = [
     "sample_times",
     "interpolation_matrix",
     "OrderBatch",
+    "ONE_PIECE",
+    "corner_breaks",
+    "piece_columns",
+    "piece_matrix",
     "nodes_from_median",
 ]
 
 #: Polynomial orders tried for every stroke (paper, section V-E: 3 to 8).
 MIN_ORDER = 3
 MAX_ORDER = 8
+
+#: The breaks of a stroke that is one polynomial.
+ONE_PIECE = (0.0, 1.0)
 
 
 def _check_count(name: str, value: int, low: int) -> int:
@@ -126,27 +139,120 @@ def interpolation_matrix(
     """
     _check_count("order n", n, 1)
     _check_count("number of samples m", m, 2)
-    t_nodes = cgl_nodes(n)
-    w = barycentric_weights(n)
-    t = _chebyshev_times(m)
-    diff = t[:, None] - t_nodes[None, :]  # (M, N+1)
+    return _barycentric_rows(n, _chebyshev_times(m)).to(dtype=dtype, device=device)
+
+
+def _barycentric_rows(n: int, t: Tensor) -> Tensor:
+    """(M, N+1) float64 rows of eq. (13) at Chebyshev times t (M,)."""
+    diff = t[:, None] - cgl_nodes(n)[None, :]  # (M, N+1)
     hit = diff == 0
     # A sample on a node gets that node's one-hot row; elsewhere eq. (13) is regular.
     safe = torch.where(hit, torch.ones_like(diff), diff)
-    terms = w[None, :] / safe
+    terms = barycentric_weights(n)[None, :] / safe
     rows = terms / terms.sum(dim=1, keepdim=True)
     on_node = hit.any(dim=1, keepdim=True)
-    rows = torch.where(on_node, hit.to(rows.dtype), rows)
-    return rows.to(dtype=dtype, device=device)
+    return torch.where(on_node, hit.to(rows.dtype), rows)
+
+
+def _check_breaks(breaks: Sequence[float]) -> tuple[float, ...]:
+    b = tuple(float(v) for v in breaks)
+    if (
+        len(b) < 2
+        or b[0] != 0.0
+        or b[-1] != 1.0
+        or any(u >= v for u, v in zip(b, b[1:], strict=False))
+    ):
+        raise TorchcalliError(f"breaks must rise strictly from 0 to 1, got {breaks!r}")
+    return b
+
+
+def piece_columns(n: int, breaks: Sequence[float]) -> int:
+    """P N + 1: the node columns of a stroke of P pieces of order N."""
+    return (len(breaks) - 1) * n + 1
+
+
+def piece_matrix(
+    n: int,
+    m: int,
+    breaks: Sequence[float],
+    *,
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str | None = None,
+) -> Tensor:
+    """Interpolation matrix of a stroke in pieces (module docstring).
+
+    Sample j (tau_j = j / (M - 1)) lies in the piece i with b_i <= tau_j < b_(i+1)
+    (the last sample in the last piece) and is interpolated from that piece's
+    columns at its local Chebyshev time 1 - 2 (tau_j - b_i) / (b_(i+1) - b_i).
+
+    Args:
+        n: order N of every piece.
+        m: number of samples M >= 2.
+        breaks: (P+1,) rising from 0 to 1; ``ONE_PIECE`` gives
+            :func:`interpolation_matrix`.
+    Returns:
+        (M, P N + 1) matrix; every row sums to 1.
+    """
+    b = _check_breaks(breaks)
+    if b == ONE_PIECE:
+        return interpolation_matrix(n, m, dtype=dtype, device=device)
+    _check_count("order n", n, 1)
+    _check_count("number of samples m", m, 2)
+    edges = torch.tensor(b, dtype=torch.float64)
+    tau = sample_times(m)
+    piece = (torch.searchsorted(edges, tau, right=True) - 1).clamp(0, len(b) - 2)
+    out = torch.zeros(m, piece_columns(n, b), dtype=torch.float64)
+    for i in range(len(b) - 1):
+        rows = piece == i
+        local = (tau[rows] - edges[i]) / (edges[i + 1] - edges[i])
+        out[rows, i * n : i * n + n + 1] = _barycentric_rows(n, 1.0 - 2.0 * local)
+    return out.to(dtype=dtype, device=device)
+
+
+def corner_breaks(
+    median_mm: Tensor, split_angle_deg: float, min_share: float = 0.0
+) -> tuple[float, ...]:
+    """Where to split a stroke: its median's corners.
+
+    A vertex of the median polyline where the direction turns by more than
+    ``split_angle_deg`` is a corner; the breaks are the corners' arc-length
+    fractions along the median. Nodes from :func:`nodes_from_median` with these
+    breaks put a junction node on every corner. A corner closer than
+    ``min_share`` to the previous break or to the end is left out (two vertices
+    of one turn; a piece no dense sample would fall in).
+
+    Args:
+        median_mm: (P, 2) mm, the median polyline, P >= 2.
+        split_angle_deg: degrees; 180 never splits.
+        min_share: the shortest piece, as a share of the median's length.
+    Returns:
+        (0, ..., 1), ``ONE_PIECE`` where no vertex turns that sharply.
+    """
+    pts = median_mm.detach().to(torch.float64).cpu()
+    seg = pts[1:] - pts[:-1]
+    length = torch.linalg.vector_norm(seg, dim=1)
+    keep = length > 0  # repeated points turn nowhere
+    seg, length = seg[keep], length[keep]
+    cum = torch.cumsum(length, dim=0)
+    if len(seg) < 2 or float(cum[-1]) <= 0:
+        return ONE_PIECE
+    cos = (seg[1:] * seg[:-1]).sum(1) / (length[1:] * length[:-1])
+    turn = torch.rad2deg(torch.arccos(cos.clamp(-1.0, 1.0)))
+    kept = [0.0]
+    for v in (cum[:-1] / cum[-1])[turn > split_angle_deg].tolist():
+        if v - kept[-1] >= min_share and 1.0 - v >= min_share:
+            kept.append(v)
+    return (*kept, 1.0)
 
 
 @dataclass(frozen=True)
 class OrderBatch:
-    """A batch of (stroke, order) problems padded to the largest order.
+    """A batch of (stroke, order) problems padded to the widest.
 
     Attributes:
-        orders: (B,) long, the order N of each problem (MIN_ORDER..MAX_ORDER).
-        mask: (B, Nmax+1) bool, True for a problem's real nodes 0..N.
+        orders: (B,) long, the order N of each problem (of each of its pieces).
+        mask: (B, Nmax+1) bool, True for a problem's real node columns 0..P N
+            (``Nmax + 1`` is the widest problem's ``piece_columns``).
         matrix: (B, M, Nmax+1) interpolation matrices; columns of padded nodes are 0,
             so padded node values never reach the samples.
     """
@@ -161,6 +267,7 @@ class OrderBatch:
         orders: Sequence[int],
         m: int,
         *,
+        breaks: Sequence[Sequence[float]] | None = None,
         dtype: torch.dtype = torch.float32,
         device: torch.device | str | None = None,
     ) -> OrderBatch:
@@ -169,6 +276,8 @@ class OrderBatch:
         Args:
             orders: B polynomial orders, each in MIN_ORDER..MAX_ORDER.
             m: number of dense samples M >= 2.
+            breaks: per problem, the breaks of its pieces (:func:`piece_matrix`);
+                None: every problem one piece.
         Returns:
             The batch, on ``device`` in ``dtype``.
         """
@@ -182,13 +291,19 @@ class OrderBatch:
                     f"got {n!r}"
                 )
         _check_count("number of samples m", m, 2)
-        n_max = max(orders)
-        matrix = torch.zeros(len(orders), m, n_max + 1, dtype=torch.float64)
-        mask = torch.zeros(len(orders), n_max + 1, dtype=torch.bool)
-        by_order = {n: interpolation_matrix(n, m) for n in set(orders)}
-        for b, n in enumerate(orders):
-            matrix[b, :, : n + 1] = by_order[n]
-            mask[b, : n + 1] = True
+        breaks = [ONE_PIECE] * len(orders) if breaks is None else [tuple(b) for b in breaks]
+        if len(breaks) != len(orders):
+            raise TorchcalliError(f"{len(breaks)} breaks for {len(orders)} orders")
+        width = max(piece_columns(n, b) for n, b in zip(orders, breaks, strict=True))
+        matrix = torch.zeros(len(orders), m, width, dtype=torch.float64)
+        mask = torch.zeros(len(orders), width, dtype=torch.bool)
+        made = {
+            key: piece_matrix(*key[:1], m, key[1]) for key in set(zip(orders, breaks, strict=True))
+        }
+        for b, key in enumerate(zip(orders, breaks, strict=True)):
+            k = made[key].shape[1]
+            matrix[b, :, :k] = made[key]
+            mask[b, :k] = True
         return cls(
             orders=torch.tensor(orders, dtype=torch.long, device=device),
             mask=mask.to(device=device),
@@ -197,7 +312,7 @@ class OrderBatch:
 
     @property
     def n_max(self) -> int:
-        """Largest order Nmax of the batch."""
+        """Node columns of the widest problem, less one (its order Nmax if one piece)."""
         return self.mask.shape[1] - 1
 
     @property
@@ -222,18 +337,23 @@ class OrderBatch:
         return torch.einsum("bmk,bck->bmc", self.matrix.to(nodes.dtype), nodes)
 
 
-def nodes_from_median(median_mm: Tensor, n: int, z0: float) -> Tensor:
+def nodes_from_median(
+    median_mm: Tensor, n: int, z0: float, breaks: Sequence[float] = ONE_PIECE
+) -> Tensor:
     """Initial node values from a stroke's median polyline (paper, section V-F).
 
     x, y are taken at arc length s_k = L tau_k along the polyline, tau_k = (1 - t_k) / 2,
     so node 0 is the median's first point and node N its last; z is the constant z0.
+    In pieces, piece i's nodes sit at tau = b_i + (b_(i+1) - b_i) (1 - t_k) / 2: a
+    junction lands on the median at its break (a corner, from :func:`corner_breaks`).
 
     Args:
         median_mm: (P, 2) mm, the median polyline in the paper frame, P >= 2.
-        n: polynomial order N >= 1.
+        n: polynomial order N >= 1 (of each piece).
         z0: initial press depth in mm (the paper's code: 2.25 mm).
+        breaks: (0, ..., 1) of the pieces; default one polynomial.
     Returns:
-        (3, N+1) mm node values in the dtype and device of ``median_mm``.
+        (3, P N + 1) mm node values in the dtype and device of ``median_mm``.
     """
     _check_count("order n", n, 1)
     if not isinstance(median_mm, Tensor) or median_mm.ndim != 2 or median_mm.shape[1] != 2:
@@ -250,7 +370,9 @@ def nodes_from_median(median_mm: Tensor, n: int, z0: float) -> Tensor:
     pts = median_mm.to(torch.float64)
     seg = torch.linalg.vector_norm(pts[1:] - pts[:-1], dim=1)  # (P-1,)
     cum = torch.cat((seg.new_zeros(1), torch.cumsum(seg, dim=0)))  # (P,)
-    tau = (1.0 - cgl_nodes(n)) / 2.0  # (N+1,) from 0 to 1
+    b = torch.tensor(_check_breaks(breaks), dtype=torch.float64)
+    local = (1.0 - cgl_nodes(n)) / 2.0  # (N+1,) from 0 to 1
+    tau = torch.cat([b[:1]] + [b[i] + (b[i + 1] - b[i]) * local[1:] for i in range(len(b) - 1)])
     s = tau * cum[-1]
     # segment holding each target arc length; zero-length segments are never chosen
     idx = torch.searchsorted(cum, s, right=True).sub(1).clamp(0, pts.shape[0] - 2)
@@ -258,6 +380,6 @@ def nodes_from_median(median_mm: Tensor, n: int, z0: float) -> Tensor:
     frac = torch.where(length > 0, (s - cum[idx]) / torch.where(length > 0, length, 1.0), 0.0)
     frac = frac.clamp(0.0, 1.0)
     xy = pts[idx] + frac[:, None] * (pts[idx + 1] - pts[idx])  # (N+1, 2)
-    z = torch.full((n + 1,), float(z0), dtype=torch.float64)
+    z = torch.full((len(tau),), float(z0), dtype=torch.float64)
     out = torch.stack((xy[:, 0], xy[:, 1], z))
     return out.to(dtype=median_mm.dtype, device=median_mm.device)

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import torch
 from omegaconf import MISSING
+from torch import Tensor
 
 from torchcalli.chars import (
     FETCHED_NAME,
@@ -181,6 +182,7 @@ def optimise_batch(chars: list[str], app: AppConfig) -> list[dict]:
             "tensors": {
                 _key(r.char, "orders"): r.orders.to(torch.int64).cpu(),
                 _key(r.char, "nodes"): r.nodes.detach().cpu(),
+                _key(r.char, "breaks"): _breaks_tensor(r.stroke_breaks()),
                 _key(r.char, "trajectory"): r.trajectory.detach().cpu(),
                 _key(r.char, "reference"): _as_uint8(r.reference),
                 _key(r.char, "optimized"): _as_uint8(r.optimized),
@@ -188,6 +190,14 @@ def optimise_batch(chars: list[str], app: AppConfig) -> list[dict]:
             "metrics": json.dumps(r.metrics, ensure_ascii=False),
         }
     return [rows[c] for c in chars]
+
+
+def _breaks_tensor(breaks: list[tuple[float, ...]]) -> Tensor:
+    """(S, P_max + 1) float64 breaks of each stroke's pieces, -1 after its last."""
+    out = torch.full((len(breaks), max(len(b) for b in breaks)), -1.0, dtype=torch.float64)
+    for s, b in enumerate(breaks):
+        out[s, : len(b)] = torch.tensor(b, dtype=torch.float64)
+    return out
 
 
 def _failed(char: str, reason: str) -> dict:

@@ -19,6 +19,10 @@ from torchcalli.traj import MAX_ORDER
 NODES = MAX_ORDER + 1
 
 
+def _pad_last(x: Tensor, width: int, fill: float = 0) -> Tensor:
+    return torch.cat((x, x.new_full((*x.shape[:-1], width - x.shape[-1]), fill)), -1)
+
+
 class TrajectoryDataset(Dataset):
     """Optimised characters of a dataset folder, one item a character.
 
@@ -84,8 +88,13 @@ class TrajectoryDataset(Dataset):
         masks = get("reference").float() / 255.0
         orders = get("orders")
         nodes = get("nodes")
-        nodes = torch.cat((nodes, nodes.new_zeros((*nodes.shape[:2], NODES - nodes.shape[2]))), 2)
-        node_mask = torch.arange(nodes.shape[-1])[None] <= orders[:, None]
+        if f"{row['codepoint']}/breaks" in self._open[row["shard"]].keys():
+            breaks = get("breaks")
+        else:  # written before pieces: every stroke one polynomial
+            breaks = torch.tensor([[0.0, 1.0]], dtype=torch.float64).expand(len(orders), 2)
+        columns = ((breaks >= 0).sum(1) - 1) * orders + 1  # P N + 1
+        nodes = _pad_last(nodes, max(NODES, nodes.shape[2]))
+        node_mask = torch.arange(nodes.shape[-1])[None] < columns[:, None]
         return {
             "char": row["char"],
             "glyph": 1.0 - torch.prod(1.0 - masks, dim=0),
@@ -94,6 +103,7 @@ class TrajectoryDataset(Dataset):
             "nodes": nodes,
             "node_mask": node_mask,
             "orders": orders,
+            "breaks": breaks,
             "trajectory": get("trajectory"),
             "metrics": json.loads(self._open[row["shard"]].metadata()[row["codepoint"]]),
         }
@@ -107,19 +117,23 @@ def collate(items: list[dict]) -> dict:
 
     Returns:
         ``chars`` and ``metrics`` (lists of B), ``glyph`` (B, H, W), ``stroke_mask``
-        (B, S) bool, and ``masks``, ``optimized`` (B, S, H, W), ``nodes`` (B, S, 3, 9),
-        ``node_mask`` (B, S, 9), ``orders`` (B, S), ``trajectory`` (B, S, M, 3).
+        (B, S) bool, and ``masks``, ``optimized`` (B, S, H, W), ``nodes`` (B, S, 3, K)
+        (K = 9, order 8, or more where a stroke is in pieces), ``node_mask`` (B, S, K),
+        ``orders`` (B, S), ``breaks`` (B, S, P_max + 1) (each stroke's pieces, -1
+        after its last break), ``trajectory`` (B, S, M, 3).
     """
     s = max(item["orders"].shape[0] for item in items)
 
-    def pad(name: str) -> Tensor:
+    def pad(name: str, fill: float = 0) -> Tensor:
         out = []
+        width = max(item[name].shape[-1] for item in items)  # nodes, breaks of pieces
         for item in items:
-            x = item[name]
-            out.append(torch.cat((x, x.new_zeros((s - x.shape[0], *x.shape[1:])))))
+            x = item[name] if item[name].ndim < 2 else _pad_last(item[name], width, fill)
+            out.append(torch.cat((x, x.new_full((s - x.shape[0], *x.shape[1:]), fill))))
         return torch.stack(out)
 
     batch = {name: pad(name) for name in ("masks", "optimized", "nodes", "node_mask", "orders")}
+    batch["breaks"] = pad("breaks", -1.0)
     batch["trajectory"] = pad("trajectory")
     batch["glyph"] = torch.stack([item["glyph"] for item in items])
     batch["stroke_mask"] = torch.stack(

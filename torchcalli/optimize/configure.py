@@ -23,17 +23,28 @@ __all__ = ["DTYPES", "Setup", "aimed_references", "schedule_of", "setup", "valid
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
-def validate(opt: OptimizeConfig, solver: lm.LMConfig) -> None:
-    orders = list(opt.orders)
+def _check_orders(name: str, orders: list) -> None:
     if not orders:
-        raise TorchcalliError("optimize.orders is empty: give orders between 3 and 8, e.g. [3,4,5]")
+        raise TorchcalliError(
+            f"optimize.{name} is empty: give orders between 3 and 8, e.g. [3,4,5]"
+        )
     bad = [n for n in orders if not isinstance(n, int) or not MIN_ORDER <= n <= MAX_ORDER]
     if bad:
         raise TorchcalliError(
-            f"optimize.orders {bad} out of range: polynomial orders are {MIN_ORDER} to {MAX_ORDER}"
+            f"optimize.{name} {bad} out of range: polynomial orders are {MIN_ORDER} to {MAX_ORDER}"
         )
     if len(set(orders)) != len(orders):
-        raise TorchcalliError(f"optimize.orders {orders} has repeated orders")
+        raise TorchcalliError(f"optimize.{name} {orders} has repeated orders")
+
+
+def validate(opt: OptimizeConfig, solver: lm.LMConfig) -> None:
+    _check_orders("orders", list(opt.orders))
+    _check_orders("piece_orders", list(opt.piece_orders))
+    angle = opt.split_angle
+    if isinstance(angle, bool) or not isinstance(angle, (int, float)) or not 0 < angle <= 180:
+        raise TorchcalliError(
+            f"optimize.split_angle must be in (0, 180] degrees (180: never split), got {angle!r}"
+        )
     for name in ("samples", "draw_samples"):
         if getattr(opt, name) < 2:
             raise TorchcalliError(f"optimize.{name} must be >= 2, got {getattr(opt, name)}")

@@ -17,29 +17,39 @@ from torchcalli.traj import OrderBatch
 __all__ = ["character_metrics", "dense", "render_result", "render_strokes"]
 
 
-def dense(nodes: Tensor, orders: Tensor, m: int) -> Tensor:
-    """(S, 3, Nmax+1) nodes of mixed orders -> (S, M, 3) dense samples."""
-    batch = OrderBatch.build(orders.tolist(), m, dtype=nodes.dtype, device=nodes.device)
-    # the chosen orders may all be below the padded width; those columns are zero
+def dense(nodes: Tensor, orders: Tensor, m: int, breaks=None) -> Tensor:
+    """(S, 3, Nmax+1) nodes of mixed orders (and pieces: ``breaks`` per stroke, None:
+    one each) -> (S, M, 3) dense samples."""
+    batch = OrderBatch.build(
+        orders.tolist(), m, breaks=breaks, dtype=nodes.dtype, device=nodes.device
+    )
+    # the chosen strokes may all be narrower than the padded width; those columns are zero
     return batch.dense(nodes[..., : batch.n_max + 1])
 
 
 def render_strokes(
-    nodes: Tensor, orders: Tensor, su: Setup, m: int, canvas: Canvas, schedule: Schedule
+    nodes: Tensor,
+    orders: Tensor,
+    su: Setup,
+    m: int,
+    canvas: Canvas,
+    schedule: Schedule,
+    breaks=None,
 ) -> Tensor:
     """Stroke images (S, H, W) of one character, dipping as its schedule says."""
     with torch.no_grad():
-        points = dense(nodes, orders, m)
+        points = dense(nodes, orders, m, breaks)
         return simulate(points, su.brush, canvas, splat=su.splat, schedule=schedule)
 
 
 def character_metrics(
-    character, su, nodes, nodes0, orders, reference, initial, optimized, schedule
+    character, su, nodes, nodes0, orders, breaks, reference, initial, optimized, schedule
 ) -> dict:
     eval_canvas = su.app.canvas.eval_canvas()
     ref512 = character.stroke_masks(eval_canvas).to(su.device)
-    init512 = render_strokes(nodes0, orders, su, su.opt.draw_samples, eval_canvas, schedule)
-    opt512 = render_strokes(nodes, orders, su, su.opt.draw_samples, eval_canvas, schedule)
+    m = su.opt.draw_samples
+    init512 = render_strokes(nodes0, orders, su, m, eval_canvas, schedule, breaks)
+    opt512 = render_strokes(nodes, orders, su, m, eval_canvas, schedule, breaks)
     iou_i, iou_o = iou(initial, reference), iou(optimized, reference)
     return {
         "char": character.char,
@@ -58,6 +68,7 @@ def character_metrics(
         "strokes": [
             {
                 "order": int(orders[s]),
+                "pieces": len(breaks[s]) - 1,
                 "iou": float(iou_o[s]),
                 "iou_initial": float(iou_i[s]),
                 "iou_512": float(iou(opt512[s], ref512[s])),
@@ -77,8 +88,9 @@ def render_result(result: Result, character: Character, su: Setup) -> dict[str, 
     canvas = su.app.canvas.eval_canvas()
     ref = character.stroke_masks(canvas).to(su.device)
     m = su.opt.draw_samples
-    init = render_strokes(result.initial_nodes, result.orders, su, m, canvas, result.schedule)
-    opt = render_strokes(result.nodes, result.orders, su, m, canvas, result.schedule)
+    cut, when = result.stroke_breaks(), result.schedule
+    init = render_strokes(result.initial_nodes, result.orders, su, m, canvas, when, cut)
+    opt = render_strokes(result.nodes, result.orders, su, m, canvas, when, cut)
     return {
         "reference": composite(ref),
         "initial": composite(init),

@@ -15,7 +15,7 @@ from torchcalli.optimize.configure import DTYPES, Setup
 from torchcalli.optimize.objective import objective
 from torchcalli.render import SplatConfig
 from torchcalli.simulate import render_points
-from torchcalli.traj import OrderBatch, nodes_from_median
+from torchcalli.traj import ONE_PIECE, OrderBatch, corner_breaks, nodes_from_median, piece_columns
 
 __all__ = [
     "ProblemSet",
@@ -33,12 +33,17 @@ class Problems:
     """A batch of (stroke, order) problems; B rows."""
 
     batch: OrderBatch
+    breaks: tuple[tuple[float, ...], ...]  # per problem, its pieces (torchcalli.traj)
     x0: Tensor  # (B, 3 (Nmax+1)) flattened nodes
     reference: Tensor  # (B, H, W)
     sqrt_beta: Tensor  # (B, Nmax+1) zero at padded nodes
     init_state: Tensor | None  # (B, 7) or None (freshly dipped)
     stroke: Tensor  # (B,) long index into the flat list of strokes
     order: Tensor  # (B,) long
+
+
+#: The fewest dense samples a piece of a stroke split at its corners spans.
+PIECE_SAMPLES = 3
 
 
 def build_problems(
@@ -49,22 +54,30 @@ def build_problems(
     init_state: Tensor | None,
     device: torch.device,
 ) -> Problems:
-    orders = list(opt.orders)
-    n_max = max(orders)
-    rows_stroke = [s for s in strokes for _ in orders]
-    rows_order = [n for _ in strokes for n in orders]
+    rows_stroke, rows_order, rows_breaks = [], [], []
+    for s in strokes:  # a stroke split at its corners tries the piece orders instead
+        cut = corner_breaks(medians[s], opt.split_angle, PIECE_SAMPLES / (opt.samples - 1))
+        for n in opt.orders if cut == ONE_PIECE else opt.piece_orders:
+            rows_stroke.append(s)
+            rows_order.append(n)
+            rows_breaks.append(cut)
     dtype = DTYPES[opt.dtype]
-    batch = OrderBatch.build(rows_order, opt.samples, dtype=dtype, device=device)
-    x0 = torch.zeros(len(rows_order), 3, n_max + 1, dtype=dtype, device=device)
-    beta = torch.zeros(len(rows_order), n_max + 1, dtype=dtype, device=device)
-    for b, (s, n) in enumerate(zip(rows_stroke, rows_order, strict=True)):
-        x0[b, :, : n + 1] = nodes_from_median(medians[s], n, opt.z0).to(x0)
-        beta[b, : n + 1] = opt.beta
-        beta[b, n] += opt.beta_end
+    batch = OrderBatch.build(
+        rows_order, opt.samples, breaks=rows_breaks, dtype=dtype, device=device
+    )
+    width = batch.n_max + 1
+    x0 = torch.zeros(len(rows_order), 3, width, dtype=dtype, device=device)
+    beta = torch.zeros(len(rows_order), width, dtype=dtype, device=device)
+    for b, (s, n, cut) in enumerate(zip(rows_stroke, rows_order, rows_breaks, strict=True)):
+        k = piece_columns(n, cut)
+        x0[b, :, :k] = nodes_from_median(medians[s], n, opt.z0, cut).to(x0)
+        beta[b, :k] = opt.beta
+        beta[b, k - 1] += opt.beta_end
     stroke = torch.tensor(rows_stroke, dtype=torch.long, device=device)
     state = None if init_state is None else init_state.to(x0).expand(len(rows_order), -1)
     return Problems(
         batch=batch,
+        breaks=tuple(rows_breaks),
         x0=x0.reshape(len(rows_order), -1),
         reference=references.to(device=device, dtype=dtype)[stroke],
         sqrt_beta=beta.sqrt(),

@@ -11,6 +11,7 @@ from torch import Tensor
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write, check_complete, load_torch
 from torchcalli.schedule import Schedule
+from torchcalli.traj import ONE_PIECE, piece_columns
 
 __all__ = ["Result"]
 
@@ -33,6 +34,9 @@ class Result:
         cost: (B, T+1) LM cost history of every (stroke, order) problem.
         problem_stroke, problem_order: (B,) long, which stroke and order each problem is.
         metrics: plain-JSON summary (IoU, pixel errors, iterations, timings).
+        breaks: per stroke, the breaks of its pieces (:mod:`torchcalli.traj`; a stroke
+            of P pieces has P ``orders`` polynomials on P N + 1 node columns); ``()``,
+            as read from a result written before pieces: every stroke one polynomial.
     """
 
     char: str
@@ -49,6 +53,11 @@ class Result:
     problem_stroke: Tensor
     problem_order: Tensor
     metrics: dict
+    breaks: tuple[tuple[float, ...], ...] = ()
+
+    def stroke_breaks(self) -> list[tuple[float, ...]]:
+        """Per stroke, its breaks (``ONE_PIECE`` where the result has none)."""
+        return list(self.breaks) or [ONE_PIECE] * len(self.orders)
 
     @property
     def schedule(self) -> Schedule:
@@ -59,7 +68,10 @@ class Result:
 
     def node_list(self) -> list[Tensor]:
         """Per stroke, its (3, N_s+1) node values."""
-        return [self.nodes[s, :, : int(n) + 1] for s, n in enumerate(self.orders)]
+        return [
+            self.nodes[s, :, : piece_columns(int(n), cut)]
+            for s, (n, cut) in enumerate(zip(self.orders, self.stroke_breaks(), strict=True))
+        ]
 
     def to_dict(self) -> dict:
         return {f: getattr(self, f) for f in self.__dataclass_fields__}
@@ -78,7 +90,7 @@ class Result:
         data = load_torch(path, map_location)
         if not isinstance(data, dict):
             raise TorchcalliError(f"{path} is not a torchcalli result (not a dict)")
-        missing = set(cls.__dataclass_fields__) - set(data)
+        missing = set(cls.__dataclass_fields__) - set(data) - {"breaks"}  # older results
         if missing:
             raise TorchcalliError(f"{path} is not a torchcalli result (missing {sorted(missing)})")
-        return cls(**{k: data[k] for k in cls.__dataclass_fields__})
+        return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})

@@ -26,6 +26,7 @@ from torchcalli.optimize.problems import Problems, build_problems, pixel_error, 
 from torchcalli.optimize.progress import Progress
 from torchcalli.optimize.result import Result
 from torchcalli.simulate import stroke_footprints
+from torchcalli.traj import piece_columns
 
 __all__ = [
     "initial_result",
@@ -62,6 +63,7 @@ class Solved:
     iterations: Tensor  # (B,)
     converged: Tensor  # (B,)
     reasons: list[str]
+    breaks: tuple[tuple[float, ...], ...]  # (B,) each problem's pieces
 
 
 def refine(prob: Problems, x: Tensor, info: lm.LMInfo, fine, label: str, writer):
@@ -124,13 +126,17 @@ def solve_all(medians, references, dipped, su: Setup, writer, solve: bool, fine=
             )[1][:, -1]
         parts.append((prob, x, info, err))
     t_max = max(info.cost.shape[1] for _, _, info, _ in parts)
+    width = max(p.x0.shape[1] for p, *_ in parts)
 
     def pad(c: Tensor) -> Tensor:
         return torch.cat([c, c[:, -1:].expand(-1, t_max - c.shape[1])], dim=1)
 
+    def widen(x: Tensor) -> Tensor:  # (b, 3 K) nodes -> (b, 3 K_max), zero columns
+        return F.pad(x.reshape(len(x), 3, -1), (0, (width - x.shape[1]) // 3)).flatten(1)
+
     return Solved(
-        x=torch.cat([x for _, x, _, _ in parts]),
-        x0=torch.cat([p.x0 for p, *_ in parts]),
+        x=torch.cat([widen(x) for _, x, _, _ in parts]),
+        x0=torch.cat([widen(p.x0) for p, *_ in parts]),
         stroke=torch.cat([p.stroke for p, *_ in parts]),
         order=torch.cat([p.order for p, *_ in parts]),
         error=torch.cat([e for *_, e in parts]),
@@ -138,6 +144,7 @@ def solve_all(medians, references, dipped, su: Setup, writer, solve: bool, fine=
         iterations=torch.cat([info.iterations for _, _, info, _ in parts]),
         converged=torch.cat([info.converged for _, _, info, _ in parts]),
         reasons=sum((info.reason_names() for _, _, info, _ in parts), []),
+        breaks=sum((p.breaks for p, *_ in parts), ()),
     )
 
 
@@ -146,24 +153,30 @@ def character_result(
 ) -> Result:
     """The Result of one character whose global stroke indices are ``strokes``."""
     opt = su.opt
-    n1 = max(opt.orders) + 1
     mine = [(solved.stroke == s).nonzero().flatten() for s in strokes]
     rows = torch.stack([cand[solved.error[cand].argmin()] for cand in mine])  # (S,)
     problems = torch.cat(mine)
     S = len(character)
-    nodes = solved.x[rows].reshape(S, 3, n1)
-    nodes0 = solved.x0[rows].reshape(S, 3, n1)
+    cut = tuple(solved.breaks[r] for r in rows.tolist())
+    orders_of = solved.order[rows].tolist()
+    # at least Nmax + 1 columns, as before pieces; wider where a chosen stroke is
+    n1 = max(
+        [max(opt.orders) + 1]
+        + [piece_columns(int(n), c) for n, c in zip(orders_of, cut, strict=True)]
+    )
+    nodes = solved.x[rows].reshape(S, 3, -1)[..., :n1]
+    nodes0 = solved.x0[rows].reshape(S, 3, -1)[..., :n1]
     orders = solved.order[rows]
-    traj = dense(nodes, orders, opt.draw_samples)
+    traj = dense(nodes, orders, opt.draw_samples, cut)
     schedule = schedule_of(character, su)
     with torch.no_grad():
         states = stroke_footprints(traj, su.brush, schedule)[1]
     times = schedule.times(traj)  # the robot's writing program times the samples alike
     reference = character.stroke_masks(su.canvas).to(su.device)
-    initial = render_strokes(nodes0, orders, su, opt.samples, su.canvas, schedule)
-    optimized = render_strokes(nodes, orders, su, opt.samples, su.canvas, schedule)
+    initial = render_strokes(nodes0, orders, su, opt.samples, su.canvas, schedule, cut)
+    optimized = render_strokes(nodes, orders, su, opt.samples, su.canvas, schedule, cut)
     metrics = character_metrics(
-        character, su, nodes, nodes0, orders, reference, initial, optimized, schedule
+        character, su, nodes, nodes0, orders, cut, reference, initial, optimized, schedule
     )
     metrics["pixel_error"] = {
         "initial": float(((initial - reference) ** 2).sum()),
@@ -201,6 +214,7 @@ def character_result(
         problem_stroke=solved.stroke[problems] - strokes.start,
         problem_order=solved.order[problems],
         metrics=metrics,
+        breaks=cut,
     )
 
 
