@@ -2,9 +2,10 @@
 """Character optimisation, this package's way against the paper's way, on 思.
 
 The problems are the optimiser's: every stroke of the character times the
-polynomial orders 3..8 (思: 9 strokes x 6 = 54 problems), the default
-configuration (dynamic brush, 50 samples per stroke, 128 x 128 px canvas, the
-Gaussian-splat renderer, float32). Three solvers minimise the same eq. (17):
+polynomial orders 3..8, a stroke split at its corners times the piece orders
+3..5 (思: 6 strokes x 6 + 3 x 3 = 45 problems), the default configuration
+(dynamic brush, 80 samples per stroke, 128 x 128 px canvas, the Gaussian-splat
+renderer, float32). Three solvers minimise the same eq. (17):
 
 (a) this package: one ``torchcalli.lm.solve`` batch of all problems with the
     fast chain-rule Jacobian, box bounds z in [0, z_max], ``AppConfig().solver``
@@ -16,10 +17,10 @@ Gaussian-splat renderer, float32). Three solvers minimise the same eq. (17):
     Jacobian, one problem after another.
 
 A baseline's variables are the active node values of its problem (3 (N+1) for
-order N); its residual is ``ProblemSet.residual`` on that single row. GTSAM and
-MINPACK have no box bounds: their residual clamps z onto [0, z_max] before
-evaluating, and each solver's final x is projected onto the box and scored by
-the same float32 residual function, one row at a time.
+order N, 3 (P N + 1) for P pieces); its residual is ``ProblemSet.residual`` on
+that single row. GTSAM and MINPACK have no box bounds: their residual clamps z
+onto [0, z_max] before evaluating, and each solver's final x is projected onto
+the box and scored by the same float32 residual function, one row at a time.
 
 Stopping rules (AppConfig().solver -> baseline knob):
   max_iters      -> GTSAM setMaxIterations (outer iterations; each may hold several
@@ -381,9 +382,11 @@ def target_line(a: tuple[SolverRun, Scores], b: tuple[SolverRun, Scores]) -> str
 def throughput(chars: Sequence[str], cfg: AppConfig, log=None) -> list[str]:
     """optimize_characters in one batch against one optimize_character run per character."""
     su = setup(cfg)
-    n_strokes = sum(len(load_character(c, source=cfg.data.source)) for c in chars)
-    n_prob = n_strokes * len(su.opt.orders)
-    n1 = max(su.opt.orders) + 1
+    loaded = [load_character(c, source=cfg.data.source) for c in chars]
+    n_strokes = sum(len(ch) for ch in loaded)
+    sets = [character_problems(ch, su).x0 for ch in loaded]  # rows: strokes x their orders
+    n_prob = sum(len(x0) for x0 in sets)
+    n1 = max(x0.shape[1] for x0 in sets) // 3
     h, w = su.canvas.shape
     j_gib = n_prob * (h * w + n1) * 3 * n1 * torch.finfo(getattr(torch, su.opt.dtype)).bits
     j_gib /= 8 * 2**30

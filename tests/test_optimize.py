@@ -212,15 +212,20 @@ def test_nodes_stay_on_the_page():
     # deepest press: a stroke the model cannot match is otherwise cheapest painted
     # nowhere, and an LM run on 乱 once sent one 0.8 m off the page, out of the arm's reach
     from torchcalli.optimize import character_problems, setup
+    from torchcalli.optimize.problems import NODE_REACH_MM
 
     su = setup(small())
     ps = character_problems(tc.load_character("二"), su)
     size = su.canvas.size_mm
     lower = ps.lower.reshape(len(ps.x0), 3, -1)
     upper = ps.upper.reshape(len(ps.x0), 3, -1)
-    assert (lower[:, :2] == -0.1 * size).all() and (upper[:, :2] == 1.1 * size).all()
-    assert (lower[:, 2] == 0).all() and (upper[:, 2] == su.opt.z_max).all()
     x0 = ps.x0.reshape(len(ps.x0), 3, -1)
+    reach = NODE_REACH_MM
+    page_low = torch.full_like(lower[:, :2], -0.1 * size)
+    page_high = torch.full_like(upper[:, :2], 1.1 * size)
+    assert torch.equal(lower[:, :2], torch.maximum(x0[:, :2].float() - reach, page_low))
+    assert torch.equal(upper[:, :2], torch.minimum(x0[:, :2].float() + reach, page_high))
+    assert (lower[:, 2] == 0).all() and (upper[:, 2] == su.opt.z_max).all()
     assert ((x0 >= lower) & (x0 <= upper)).all()  # the medians' starts are on the page
 
 
@@ -326,3 +331,19 @@ def test_a_hooked_stroke_in_pieces_matches_better_than_one_polynomial(tmp_path):
     del old["breaks"]
     torch.save(old, tmp_path / "old.pt")
     assert Result.load(tmp_path / "old.pt").stroke_breaks() == [(0.0, 1.0)] * len(split.orders)
+
+
+def test_a_lifted_piece_stays_near_its_stroke():
+    # 笔's sixth stroke ends in a 5 mm zigzag of its median; split there, the LM lifted
+    # that piece off the paper and sent its nodes to the page's corners (-12, 132 mm),
+    # where the arm's IK flips. Nodes stay within NODE_REACH_MM of where they started.
+    from torchcalli.optimize.problems import NODE_REACH_MM
+
+    cfg = small(orders=[4, 6], piece_orders=[5], samples=80, draw_samples=80)
+    cfg.canvas = CanvasConfig()  # the settings of the validation run that met it
+    cfg.solver = LMConfig(max_iters=20, cost_tol=1e-4, step_tol=1e-4)
+    r = optimize_character("笔", cfg)
+    moved = (r.nodes[:, :2] - r.initial_nodes[:, :2]).abs()
+    assert float(moved.max()) <= NODE_REACH_MM + 1e-3
+    assert float(r.trajectory[..., :2].min()) > 0.0
+    assert float(r.trajectory[..., :2].max()) < 120.0

@@ -225,3 +225,7 @@ def test_corner_breaks_leave_out_pieces_too_short_to_sample():
     assert len(corner_breaks(median, 30.0)) == 5
     cut = corner_breaks(median, 30.0, min_share=0.05)
     assert cut == pytest.approx((0.0, 40.0 / length, 1.0))
+    # the median's last millimetres zigzag: no piece shorter than min_mm
+    jitter = torch.tensor([[0.0, 0.0], [40.0, 0.0], [41.0, 1.0], [42.0, 0.0], [43.0, 1.0]])
+    assert len(corner_breaks(jitter, 30.0)) > 2
+    assert corner_breaks(jitter, 30.0, min_mm=5.0) == ONE_PIECE

@@ -210,7 +210,7 @@ def piece_matrix(
 
 
 def corner_breaks(
-    median_mm: Tensor, split_angle_deg: float, min_share: float = 0.0
+    median_mm: Tensor, split_angle_deg: float, min_share: float = 0.0, min_mm: float = 0.0
 ) -> tuple[float, ...]:
     """Where to split a stroke: its median's corners.
 
@@ -218,13 +218,15 @@ def corner_breaks(
     ``split_angle_deg`` is a corner; the breaks are the corners' arc-length
     fractions along the median. Nodes from :func:`nodes_from_median` with these
     breaks put a junction node on every corner. A corner closer than
-    ``min_share`` to the previous break or to the end is left out (two vertices
-    of one turn; a piece no dense sample would fall in).
+    ``min_share`` of the median's length, or than ``min_mm``, to the previous
+    break or to the end is left out: two vertices of one turn, the jitter of a
+    median's last millimetres, a piece no dense sample would fall in.
 
     Args:
         median_mm: (P, 2) mm, the median polyline, P >= 2.
         split_angle_deg: degrees; 180 never splits.
         min_share: the shortest piece, as a share of the median's length.
+        min_mm: the shortest piece in mm.
     Returns:
         (0, ..., 1), ``ONE_PIECE`` where no vertex turns that sharply.
     """
@@ -238,9 +240,10 @@ def corner_breaks(
         return ONE_PIECE
     cos = (seg[1:] * seg[:-1]).sum(1) / (length[1:] * length[:-1])
     turn = torch.rad2deg(torch.arccos(cos.clamp(-1.0, 1.0)))
+    shortest = max(min_share, min_mm / float(cum[-1]))
     kept = [0.0]
     for v in (cum[:-1] / cum[-1])[turn > split_angle_deg].tolist():
-        if v - kept[-1] >= min_share and 1.0 - v >= min_share:
+        if v - kept[-1] >= shortest and 1.0 - v >= shortest:
             kept.append(v)
     return (*kept, 1.0)
 

@@ -42,8 +42,12 @@ class Problems:
     order: Tensor  # (B,) long
 
 
-#: The fewest dense samples a piece of a stroke split at its corners spans.
+#: The fewest dense samples a piece of a stroke split at its corners spans, and its
+#: shortest length in mm: the last 2-5 mm of a median often zigzag (笔's sixth
+#: stroke), and such pieces cost solve time for no visible ink (思: 9.0 s at 3 mm,
+#: 6.8 s at 5 mm, IoU 0.950 and 0.944 at 512 px).
 PIECE_SAMPLES = 3
+PIECE_MM = 5.0
 
 
 def build_problems(
@@ -56,7 +60,9 @@ def build_problems(
 ) -> Problems:
     rows_stroke, rows_order, rows_breaks = [], [], []
     for s in strokes:  # a stroke split at its corners tries the piece orders instead
-        cut = corner_breaks(medians[s], opt.split_angle, PIECE_SAMPLES / (opt.samples - 1))
+        cut = corner_breaks(
+            medians[s], opt.split_angle, PIECE_SAMPLES / (opt.samples - 1), PIECE_MM
+        )
         for n in opt.orders if cut == ONE_PIECE else opt.piece_orders:
             rows_stroke.append(s)
             rows_order.append(n)
@@ -91,16 +97,23 @@ def build_problems(
 #: stroke's marks reach the box from there, farther out they paint nothing it sees.
 PAGE_MARGIN = 0.1
 
+#: How far a node's x and y may move from the start (the median, or the coarse
+#: solution): a piece of a stroke the optimiser lifts off the paper paints nothing,
+#: and without it its nodes went to the page's corners (笔, tested).
+NODE_REACH_MM = 15.0
+
 
 def bounds(prob: Problems, opt: OptimizeConfig, size_mm: float) -> tuple[Tensor, Tensor, Tensor]:
     """(lower, upper, active) (B, P): x and y on the page, the box of side ``size_mm``
     and :data:`PAGE_MARGIN` around it (without, a stroke the model cannot match is
     cheapest painted nowhere: an LM run on 乱 with running-dry ink sent one 0.8 m off,
-    out of the arm's reach); z between the paper and the deepest press."""
+    out of the arm's reach), and no farther than :data:`NODE_REACH_MM` from where they
+    started; z between the paper and the deepest press."""
     b, p = prob.x0.shape
     n1 = p // 3
-    lower = torch.full((b, 3, n1), -PAGE_MARGIN * size_mm, device=prob.x0.device)
-    upper = torch.full((b, 3, n1), (1 + PAGE_MARGIN) * size_mm, device=prob.x0.device)
+    start = prob.x0.reshape(b, 3, n1).to(torch.float32)
+    lower = (start - NODE_REACH_MM).clamp(min=-PAGE_MARGIN * size_mm)
+    upper = (start + NODE_REACH_MM).clamp(max=(1 + PAGE_MARGIN) * size_mm)
     lower[:, 2] = 0.0  # the brush stays on or above the paper at the nodes
     upper[:, 2] = opt.z_max  # no deeper than the deepest calibrated press
     active = prob.batch.mask[:, None, :].expand(b, 3, n1)
