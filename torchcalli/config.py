@@ -93,6 +93,9 @@ class OptimizeConfig:
     z_max: float = 12.0  # upper bound on node press depth, mm
     beta: float = 0.01  # lift-off weight on every node's z^2, per mm^2 (paper eq. (17))
     beta_end: float = 1.0  # extra weight on the last node's z^2: lift at the stroke's end
+    # weight on every node's squared x, y distance from its start, per mm^2 (not the
+    # paper's): holds the nodes of a piece lifted off the paper, which paint nothing
+    tether: float = 1e-2
     dtype: str = "float32"  # float32 or float64
     # > canvas.pixels: solve again from the first solution on a canvas this fine (coarse
     # to fine: edges the 0.94 mm pixels of 128 px cannot place), where each stroke's

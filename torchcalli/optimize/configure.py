@@ -58,8 +58,8 @@ def validate(opt: OptimizeConfig, solver: lm.LMConfig) -> None:
         )
     if opt.dtype not in DTYPES:
         raise TorchcalliError(f"optimize.dtype must be one of {sorted(DTYPES)}, got {opt.dtype!r}")
-    if opt.beta < 0 or opt.beta_end < 0:
-        raise TorchcalliError("optimize.beta and optimize.beta_end must be >= 0")
+    if opt.beta < 0 or opt.beta_end < 0 or not opt.tether >= 0:
+        raise TorchcalliError("optimize.beta, optimize.beta_end and optimize.tether must be >= 0")
     if isinstance(opt.refine_pixels, bool) or not isinstance(opt.refine_pixels, int):
         raise TorchcalliError(
             f"optimize.refine_pixels must be a whole number, got {opt.refine_pixels!r}"

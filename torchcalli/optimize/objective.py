@@ -1,8 +1,10 @@
 """The objective of one batch of (stroke, order) problems (paper eq. (17)), for the LM.
 
-``|V(X) - I|^2 + sum_k beta_k z_k^2``: ``V`` the virtual brush's image of the
-stroke drawn along the Chebyshev trajectory with node values ``X``, ``I`` the
-stroke's reference image. The Jacobian is the rasteriser's fast one
+``|V(X) - I|^2 + sum_k beta_k z_k^2 + gamma |xy_k - xy_k(start)|^2``: ``V`` the
+virtual brush's image of the stroke drawn along the Chebyshev trajectory with
+node values ``X``, ``I`` the stroke's reference image; the last term, not the
+paper's, a weak tether of every node to where it started (``optimize.tether``):
+it holds a node that paints nothing, where nothing else would. The Jacobian is the rasteriser's fast one
 (:func:`torchcalli.simulate.render_jacobian`), on the pixels the marks can reach.
 """
 
@@ -48,8 +50,12 @@ def objective(
         state = None if prob.init_state is None else prob.init_state[index]
         return nodes, batch, state
 
-    def regulariser(nodes: Tensor, index: Tensor) -> Tensor:
-        return prob.sqrt_beta[index] * nodes[:, 2, :]  # (b, Nmax+1)
+    start = prob.x0.reshape(len(prob.x0), 3, n1)[:, :2]
+
+    def regulariser(nodes: Tensor, index: Tensor) -> Tensor:  # (b, 3 (Nmax+1))
+        z = prob.sqrt_beta[index] * nodes[:, 2, :]
+        xy = prob.sqrt_gamma[index, None] * (nodes[:, :2] - start[index])
+        return torch.cat((z, xy.flatten(1)), dim=1)
 
     def residual(x: Tensor, index: Tensor) -> Tensor:
         nodes, batch, state = pieces(x, index)
@@ -72,9 +78,11 @@ def objective(
         near = diff.gather(1, pixels)
         covered = torch.zeros_like(diff, dtype=torch.bool).scatter_(1, pixels, True)
         far = (diff.square() * ~covered).sum(1, keepdim=True).sqrt()
-        j_reg = torch.zeros(b, n1 + 1, 3 * n1, dtype=j_img.dtype, device=j_img.device)
+        j_reg = torch.zeros(b, 3 * n1 + 1, 3 * n1, dtype=j_img.dtype, device=j_img.device)
         k = torch.arange(n1, device=x.device)
-        j_reg[:, 1 + k, 2 * n1 + k] = prob.sqrt_beta[index]
+        j_reg[:, 1 + k, 2 * n1 + k] = prob.sqrt_beta[index]  # z terms
+        j_reg[:, 1 + n1 + k, k] = prob.sqrt_gamma[index]  # x tethers
+        j_reg[:, 1 + 2 * n1 + k, n1 + k] = prob.sqrt_gamma[index]  # y tethers
         r = torch.cat([near, far, regulariser(nodes, index)], dim=1)
         return r, torch.cat([j_img, j_reg], dim=1)
 

@@ -37,6 +37,7 @@ class Problems:
     x0: Tensor  # (B, 3 (Nmax+1)) flattened nodes
     reference: Tensor  # (B, H, W)
     sqrt_beta: Tensor  # (B, Nmax+1) zero at padded nodes
+    sqrt_gamma: Tensor  # (B, Nmax+1) the tether's, zero at padded nodes
     init_state: Tensor | None  # (B, 7) or None (freshly dipped)
     stroke: Tensor  # (B,) long index into the flat list of strokes
     order: Tensor  # (B,) long
@@ -87,6 +88,7 @@ def build_problems(
         x0=x0.reshape(len(rows_order), -1),
         reference=references.to(device=device, dtype=dtype)[stroke],
         sqrt_beta=beta.sqrt(),
+        sqrt_gamma=batch.mask.to(dtype) * opt.tether**0.5,
         init_state=state,
         stroke=stroke,
         order=torch.tensor(rows_order, dtype=torch.long, device=device),
