@@ -256,13 +256,12 @@ def test_the_windowed_jacobian_is_the_full_canvas_one():
         img, j_img = render_jacobian(
             nodes, take_batch(prob.batch, rows), su.brush, su.canvas, splat=su.splat
         )
+
         # the z terms and the x, y tethers: linear in x, their Jacobian by autograd
         def reg(v, row):
             return ps.residual(v[None], row)[0, -3 * n1 :]
 
-        j_reg = torch.stack(
-            [torch.func.jacrev(reg)(v, rows[i : i + 1]) for i, v in enumerate(x)]
-        )
+        j_reg = torch.stack([torch.func.jacrev(reg)(v, rows[i : i + 1]) for i, v in enumerate(x)])
         return ps.residual(x, rows), torch.cat([j_img, j_reg], 1)
 
     index = torch.arange(len(ps.x0))

@@ -4,8 +4,9 @@
 virtual brush's image of the stroke drawn along the Chebyshev trajectory with
 node values ``X``, ``I`` the stroke's reference image; the last term, not the
 paper's, a weak tether of every node to where it started (``optimize.tether``):
-it holds a node that paints nothing, where nothing else would. The Jacobian is the rasteriser's fast one
-(:func:`torchcalli.simulate.render_jacobian`), on the pixels the marks can reach.
+it holds a node that paints nothing, where nothing else would. The Jacobian is
+the rasteriser's fast one (:func:`torchcalli.simulate.render_jacobian`), on the
+pixels the marks can reach.
 """
 
 from __future__ import annotations
