@@ -7,7 +7,8 @@ Prints one row per character: IoU (ink > 0.5 against reference > 0.5) of the
 whole character before and after optimisation at 128 px (the optimisation
 canvas) and 512 px, the worst stroke, and the solve time; then the issue's
 bars: IoU >= 0.90 at 128 px on 思 我 空 鸟 永, and above the initial IoU for
-every character.
+every character; and the 512 px bars: mean >= 0.93, 思 >= 0.93, 我 >= 0.92, none
+below 0.85.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from torchcalli.config import AppConfig, SimpleBrushConfig
 from torchcalli.optimize import optimize_character
 
 BAR = "思我空鸟永"
+#: The 512 px bars on the optimised IoU, besides the mean >= 0.93 and none < 0.85.
+BAR_512 = {"思": 0.93, "我": 0.92}
 
 
 def main() -> None:
@@ -68,9 +71,23 @@ def main() -> None:
     bar = [(ch, m["iou"]["optimized"]) for ch, m in rows if ch in BAR]
     better = [ch for ch, m in rows if m["iou"]["optimized"] > m["iou"]["initial"]]
     mean = sum(m["iou"]["optimized"] for _, m in rows) / len(rows)
+    at512 = {ch: m["iou_512"]["optimized"] for ch, m in rows}
+    mean512 = sum(at512.values()) / len(at512)
+    worst512 = min(at512, key=at512.get)
+    bars512 = [f"mean {mean512:.3f} >= 0.93 {'yes' if mean512 >= 0.93 else 'NO'}"]
+    bars512 += [
+        f"{ch} {at512[ch]:.3f} >= {bar} {'yes' if at512[ch] >= bar else 'NO'}"
+        for ch, bar in BAR_512.items()
+        if ch in at512
+    ]
+    bars512.append(
+        f"lowest {worst512} {at512[worst512]:.3f} >= 0.85 "
+        f"{'yes' if at512[worst512] >= 0.85 else 'NO'}"
+    )
     summary = [
         "",
         f"mean optimised IoU at 128 px over {len(rows)} characters: {mean:.3f}",
+        "at 512 px: " + ", ".join(bars512),
         "IoU >= 0.90 at 128 px: "
         + ", ".join(f"{ch} {v:.3f} {'yes' if v >= 0.90 else 'NO'}" for ch, v in bar),
         f"optimised IoU above initial: {len(better)}/{len(rows)}",
