@@ -16,8 +16,9 @@ from torchcalli.schedule import ScheduleConfig
 
 
 def small(**opt) -> AppConfig:
-    """A configuration small enough for the test suite: 64 px, orders 3-4, 20 samples."""
-    base = dict(orders=[3, 4], samples=20, draw_samples=40)
+    """A configuration small enough for the test suite: 64 px, orders 3-4, 20 samples
+    optimised and drawn (as the defaults, the same count: the ink depends on it)."""
+    base = dict(orders=[3, 4], samples=20, draw_samples=20)
     base.update(opt)
     return AppConfig(
         device="cpu",
@@ -49,8 +50,8 @@ def test_result_shapes_and_choice(er: Result):
     assert er.char == "二"
     assert er.orders.shape == (S,) and set(er.orders.tolist()) <= {3, 4}
     assert er.nodes.shape == (S, 3, n1) and er.initial_nodes.shape == (S, 3, n1)
-    assert er.trajectory.shape == (S, 40, 3) and er.times.shape == (S, 40)
-    assert er.states.shape == (S, 40, 7)
+    assert er.trajectory.shape == (S, 20, 3) and er.times.shape == (S, 20)
+    assert er.states.shape == (S, 20, 7)
     assert er.reference.shape == er.optimized.shape == (S, 64, 64)
     assert er.problem_stroke.tolist() == [0, 0, 1, 1] and er.problem_order.tolist() == [3, 4] * 2
     # the chosen order has the smallest final pixel error of its stroke

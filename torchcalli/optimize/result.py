@@ -23,8 +23,9 @@ class Result:
     Attributes:
         char: the character.
         orders: (S,) long, chosen polynomial order per stroke.
-        nodes: (S, 3, Nmax+1) mm, CGL node values of the chosen order (padded columns 0).
-        initial_nodes: (S, 3, Nmax+1) mm, the nodes the optimisation started from.
+        nodes: (S, 3, K) mm, CGL node values of the chosen order (padded columns 0); K
+            is Nmax + 1, or the widest stroke's P N + 1 where one is in pieces.
+        initial_nodes: (S, 3, K) mm, the nodes the optimisation started from.
         trajectory: (S, M, 3) mm, dense commanded brush trajectory in the paper frame
             (``M = draw_samples``), what :func:`torchcalli.simulate` takes.
         times: (S, M) s, time stamps of ``trajectory`` from the schedule (3-D arc
