@@ -351,3 +351,13 @@ def test_a_lifted_piece_stays_near_its_stroke():
     assert float(moved.max()) <= NODE_REACH_MM + 1e-3
     assert float(r.trajectory[..., :2].min()) > 0.0
     assert float(r.trajectory[..., :2].max()) < 120.0
+
+
+def test_nodes_keep_the_padded_width_when_every_stroke_is_in_pieces():
+    # at 20 degrees every stroke of 水 is two pieces of order 3: 7 node columns each,
+    # and the result still has Nmax + 1 = 9, as with one polynomial a stroke
+    res = optimize_character("水", small(orders=[3, 8], piece_orders=[3], split_angle=20.0))
+    assert [len(b) - 1 for b in res.stroke_breaks()] == [2, 2, 2, 2]
+    assert res.nodes.shape == res.initial_nodes.shape == (4, 3, 9)
+    assert not bool(res.nodes[..., 7:].any())
+    assert [n.shape[1] for n in res.node_list()] == [7] * 4

@@ -236,7 +236,7 @@ def corner_breaks(
     keep = length > 0  # repeated points turn nowhere
     seg, length = seg[keep], length[keep]
     cum = torch.cumsum(length, dim=0)
-    if len(seg) < 2 or float(cum[-1]) <= 0:
+    if len(seg) < 2:  # a straight median turns nowhere
         return ONE_PIECE
     cos = (seg[1:] * seg[:-1]).sum(1) / (length[1:] * length[:-1])
     turn = torch.rad2deg(torch.arccos(cos.clamp(-1.0, 1.0)))
@@ -297,13 +297,12 @@ class OrderBatch:
         breaks = [ONE_PIECE] * len(orders) if breaks is None else [tuple(b) for b in breaks]
         if len(breaks) != len(orders):
             raise TorchcalliError(f"{len(breaks)} breaks for {len(orders)} orders")
-        width = max(piece_columns(n, b) for n, b in zip(orders, breaks, strict=True))
+        rows = list(zip(orders, breaks, strict=True))
+        width = max(piece_columns(n, cut) for n, cut in rows)
         matrix = torch.zeros(len(orders), m, width, dtype=torch.float64)
         mask = torch.zeros(len(orders), width, dtype=torch.bool)
-        made = {
-            key: piece_matrix(*key[:1], m, key[1]) for key in set(zip(orders, breaks, strict=True))
-        }
-        for b, key in enumerate(zip(orders, breaks, strict=True)):
+        made = {(n, cut): piece_matrix(n, m, cut) for n, cut in set(rows)}
+        for b, key in enumerate(rows):
             k = made[key].shape[1]
             matrix[b, :, :k] = made[key]
             mask[b, :k] = True

@@ -158,15 +158,18 @@ def character_result(
     problems = torch.cat(mine)
     S = len(character)
     cut = tuple(solved.breaks[r] for r in rows.tolist())
-    orders_of = solved.order[rows].tolist()
-    # at least Nmax + 1 columns, as before pieces; wider where a chosen stroke is
+    orders = solved.order[rows]
+    # Nmax + 1 columns, as before pieces, or as many as the widest chosen stroke's
     n1 = max(
         [max(opt.orders) + 1]
-        + [piece_columns(int(n), c) for n, c in zip(orders_of, cut, strict=True)]
+        + [piece_columns(n, c) for n, c in zip(orders.tolist(), cut, strict=True)]
     )
-    nodes = solved.x[rows].reshape(S, 3, -1)[..., :n1]
-    nodes0 = solved.x0[rows].reshape(S, 3, -1)[..., :n1]
-    orders = solved.order[rows]
+
+    def chosen(x: Tensor) -> Tensor:  # (B, 3 K) -> the rows' (S, 3, n1), zero padded
+        x = x[rows].reshape(S, 3, -1)
+        return F.pad(x, (0, max(n1 - x.shape[-1], 0)))[..., :n1]
+
+    nodes, nodes0 = chosen(solved.x), chosen(solved.x0)
     traj = dense(nodes, orders, opt.draw_samples, cut)
     schedule = schedule_of(character, su)
     with torch.no_grad():
