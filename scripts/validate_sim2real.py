@@ -96,7 +96,8 @@ def main(cfg: DictConfig) -> None:
         f"the catalog ({s['outside']} trials): {pct(s['confident_misattribution_outside'])}; "
         f"median held-out shrink when identified: {pct(s['median_shrink_correct'])}; "
         f"re-planned closer to the reference: {pct(s['replanned_closer'])} of "
-        f"{s['replanned']}; {s['time_s'] / 60:.1f} min"
+        f"{s['replanned']} ({s['nothing_to_plan']} with nothing to plan for); "
+        f"{s['time_s'] / 60:.1f} min"
     )
     if data.out:
         atomic_write_text(data.out, json.dumps({"summary": s, "rows": rows}, indent=1))

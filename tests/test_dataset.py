@@ -88,8 +88,16 @@ def test_loader_returns_what_was_optimised(whole):
     cfg = to_app_config(SHORT)
     ds = TrajectoryDataset(whole)
     assert [ds[i]["char"] for i in range(len(ds))] == list(CHARS)
-    for i, c in enumerate(CHARS):  # batch_size=1: each character solved alone, as here
-        r = optimize_characters([c], cfg)[0]
+    threads = torch.get_num_threads()
+    try:
+        # one thread, as each task of the job runs (torchcalli.data.build): the sums
+        # of two threads round differently on some CPUs (an AMD EPYC), and the
+        # comparison is exact
+        torch.set_num_threads(1)
+        results = [optimize_characters([c], cfg)[0] for c in CHARS]
+    finally:
+        torch.set_num_threads(threads)
+    for i, r in enumerate(results):  # batch_size=1: each character solved alone, as here
         item = ds[i]
         assert torch.equal(item["orders"], r.orders)
         assert torch.equal(item["trajectory"], r.trajectory)

@@ -395,22 +395,40 @@ def test_brush_response_paints_nothing_where_lifted(brush):
 # --------------------------------------------------------------------------- image effects
 
 
-def test_paper_bleed_compensation_moves_contours_by_a_fraction_of_a_pixel():
-    """The reference the optimiser aims for is thinned by the bleed's growth, also where
-    that is under a pixel of the optimisation canvas (1.9 mm a pixel here)."""
+def test_paper_bleed_compensation_is_undone_by_the_bleed_on_its_raster():
+    """The reference the optimiser aims for is moved in by the growth the bleed has on
+    the raster it works on, so that the bleed grows it back to the reference, also
+    where that is under a pixel; a growth measured on a finer raster (where a blur
+    of sub-pixel sigma moves far more ink) would overshoot by up to half a pixel."""
     effect = get("paper_bleed")
-    mpp = BOX / 64
-    ref = torch.zeros(1, 64, 64, dtype=F64)
-    ref[0, 16:48, 30:33] = 1.0  # a 5.6 mm wide bar, 60 mm long
-    for sigma in (0.15, 0.3, 0.6):
-        theta = values("paper_bleed", sigma_mm=sigma)
+    mpp = BOX / 128
+    # a 4 mm wide bar, 60 mm long, at 10 degrees: its edges cross every sub-pixel phase
+    fine = np.zeros((1024, 1024), np.float64)
+    c, s_ = math.cos(math.radians(10)), math.sin(math.radians(10))
+    corners = [(-30, -2), (30, -2), (30, 2), (-30, 2)]
+    poly = [((60 + c * u - s_ * v) / mpp * 8, (60 + s_ * u + c * v) / mpp * 8) for u, v in corners]
+    cv2.fillPoly(fine, [np.round(np.array(poly) * 16).astype(np.int32)], 1.0, shift=4)
+    ref = torch.from_numpy(cv2.resize(fine, (128, 128), interpolation=cv2.INTER_AREA))[None]
+    edge_px = 2 * (60.0 + 4.0) / mpp  # the bar's perimeter, pixels
+
+    def grown(image):  # mean outward move of the 0.5 contour, mm
+        return float((image > 0.5).sum() - (ref > 0.5).sum()) / edge_px * mpp
+
+    for sigma, gain in ((0.39, -0.467), (0.3, 0.0), (0.6, 0.0), (0.5, 0.5), (1.0, -0.3)):
+        theta = values("paper_bleed", sigma_mm=sigma, gain=gain)
         grown_mm = effect.growth_mm(theta[None], mpp)
-        assert 0 < grown_mm < mpp  # under a pixel: rounding to whole pixels did nothing
+        # the growth is what the bleed does to this bar, to a tenth of a pixel
+        measured = grown(effect.image(ref, theta[None], mpp))
+        assert grown_mm == pytest.approx(measured, abs=0.1 * mpp), (sigma, gain)
         out = effect.compensate_reference(ref, theta, mpp)
-        # ink lost ~ the bar's perimeter (2 x 32 px, the ends a little) times the move
-        lost = float(ref.sum() - out.sum())
-        assert lost == pytest.approx(2 * 32 * grown_mm / mpp, rel=0.25), sigma
+        back = grown(effect.image(out, theta[None], mpp))
+        # a growth near the bar's half-width leaves a thinner bar that grows less back
+        # (sigma 1 mm: 1.07 mm in, 0.17 mm short): the move is first order
+        assert abs(back) < (0.15 if grown_mm < 0.7 else 0.25) * mpp, (sigma, gain)
         assert float(out.min()) >= 0 and float(out.max()) <= 1
+    # at the fitted 东 bleed (validation seed 10) the growth is small on 128 px
+    small = effect.growth_mm(values("paper_bleed", sigma_mm=0.39, gain=-0.467)[None], mpp)
+    assert abs(small) < 0.1
 
 
 def test_paper_bleed_widens_a_band(brush):

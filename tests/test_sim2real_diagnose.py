@@ -122,6 +122,42 @@ def test_a_close_call_is_decided_on_a_finer_raster(run):
     assert alone.report["verdict"]["primary"] == coarse[0]["name"]
 
 
+def test_an_added_effect_must_beat_the_chosen_ones_fitted_further(monkeypatch):
+    """Each greedy round also fits the chosen effects alone on from their fit: when
+    that refit closes most of what the first round left, an effect that only beats
+    the shorter fit is not added (笔's arm, validation seed 10: a thinning bleed
+    took the credit for tracking_lag's longer fit)."""
+    from torchcalli.sim2real import diagnose as diagnose_module
+
+    heldout_after = {  # held-out gap after each hypothesis (before: 100)
+        ("tracking_lag",): [30.0, 12.0],  # the first fit, then the one that goes on
+        ("paper_bleed",): [40.0],
+        ("tracking_lag", "paper_bleed"): [10.0],
+    }
+    calls = []
+
+    def fake_fit(scene, observed, hypotheses, folds, cfg, warm=None):
+        calls.append(list(hypotheses))
+        fits = []
+        for h in hypotheses:
+            after = heldout_after[h].pop(0)
+            k = sum(len(CATALOG[n].params) for n in h)
+            fits.append(diagnose_module.Fit(h, {}, 100.0, after, 0.9, k, {n: None for n in h}))
+        return fits
+
+    monkeypatch.setattr(diagnose_module, "fit_hypotheses", fake_fit)
+    regions = torch.zeros(4, 8, 8, dtype=torch.bool)
+    for s in range(4):
+        regions[s, 2 * s : 2 * s + 2] = True
+    cfg = DiagnoseConfig(candidates=["tracking_lag", "paper_bleed"])
+    out = diagnose_module.select_effects(None, torch.zeros(8, 8), regions, 0.8, cfg)
+    assert calls[1] == [("tracking_lag",), ("tracking_lag", "paper_bleed")]
+    # against the first fit (30) the bleed would gain 67 %; against the refit (12), 17 %
+    assert out["verdict"] == {"primary": "tracking_lag", "effects": ["tracking_lag"]}
+    assert out["chosen"].heldout_after == 12.0
+    assert len(out["rounds"]) == 2 and len(out["rounds"][1]) == 2
+
+
 def test_ink_running_dry_is_ink_depletion(run):
     d = diagnosed(run, twin(ink={"capacity_mm2": 250.0}))  # runs dry in each long stroke
     assert d.report["verdict"]["primary"] == "ink_depletion"

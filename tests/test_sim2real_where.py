@@ -411,3 +411,30 @@ def test_charts_draw_every_stroke(capsules, trajectories):
     assert widths.ndim == 3 and widths.dtype == np.uint8 and (widths < 255).any()
     with pytest.raises(TorchcalliError, match="gap"):
         where.stroke_error_chart({"character": {}})
+
+
+def test_sample_reads_the_ink_field_at_the_new_pixel_centres():
+    """The rasteriser samples its ink field at pixel centres on every raster; a scan
+    brought onto the diagnosis raster is read the same way, so that the model and a
+    perfect scan of it agree there. An area average would soften every edge by the
+    coarse pixel's box, a gap the effects would be fitted to close."""
+    from torchcalli.brush import build_brush
+    from torchcalli.brush.config import DynamicBrushConfig
+    from torchcalli.simulate import simulate
+
+    t = torch.linspace(0, 1, 60, dtype=torch.float64)
+    line = torch.stack((20 + 80 * t, 40 + 30 * t, 2 + 0.5 * t), dim=1)
+    brush = build_brush(DynamicBrushConfig())
+    fine, coarse = (
+        simulate([line], brush, Canvas(size_mm=SIZE, pixels=n))[0].numpy() for n in (512, 128)
+    )
+    sampled, averaged = where.sample(fine, 128), where.resample(fine, 128)
+    assert sampled.shape == (128, 128) and 0.0 <= sampled.min() and sampled.max() <= 1.0
+    err_sampled = float(((sampled - coarse) ** 2).sum())
+    err_averaged = float(((averaged - coarse) ** 2).sum())
+    assert err_sampled < 0.35 * err_averaged, (err_sampled, err_averaged)
+    # a linear ramp is read exactly at the centres
+    ramp = np.tile(np.linspace(0.0, 1.0, 512), (512, 1))
+    centres = ((np.arange(128) + 0.5) * 4 - 0.5) / 511
+    np.testing.assert_allclose(where.sample(ramp, 128)[0], centres, atol=1e-6)
+    assert where.sample(coarse, 128) is coarse

@@ -358,10 +358,15 @@ def select_effects(
             if not rest:
                 break
             warm = {f.effects[0]: f.folds[f.effects[0]] for f in rest} | chosen.folds
-            tries = fit_hypotheses(
-                scene, observed, [(*chosen.effects, *f.effects) for f in rest], folds, cfg, warm
-            )
-            rounds.append([_fit_dict(f) for f in tries])
+            # the chosen effects alone go on from their fit as well: a warm start has
+            # the iterations of two rounds, and an added effect must beat that, not the
+            # shorter fit (on 笔's arm, validation seed 10, tracking_lag's time scale
+            # went on from 1.23 to 1.46, and a spurious thinning bleed took the credit)
+            hypotheses = [chosen.effects] + [(*chosen.effects, *f.effects) for f in rest]
+            refit, *tries = fit_hypotheses(scene, observed, hypotheses, folds, cfg, warm)
+            rounds.append([_fit_dict(f) for f in (refit, *tries)])
+            if refit.score(cfg.param_penalty) < chosen.score(cfg.param_penalty):
+                chosen = refit
             nxt = min(tries, key=lambda f: f.score(cfg.param_penalty))
             gain = 1.0 - nxt.heldout_after / max(chosen.heldout_after, 1e-12)
             better = nxt.score(cfg.param_penalty) < chosen.score(cfg.param_penalty)

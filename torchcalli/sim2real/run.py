@@ -102,7 +102,7 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
         canvas = Canvas(size_mm=size_mm, pixels=pixels)
         scene = Scene(traj, schedule, brush, canvas, app.splat, lift, app.robot)
         regions = stroke_regions(scene.identity_strokes, canvas, cfg.region_mm)
-        return scene, torch.from_numpy(where.resample(aligned, pixels)), regions
+        return scene, torch.from_numpy(where.sample(aligned, pixels)), regions
 
     scene, small, regions = on_raster(int(cfg.pixels))
     chosen = select_effects(

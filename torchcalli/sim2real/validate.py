@@ -183,7 +183,11 @@ def trial(index: int, cfg: ValidateConfig, pool: list[str], tmp_dir) -> dict:
         iou_registered=d.report["gap"]["iou"],
         registration=d.report["registration"],
     )
-    plannable = [(e, v) for e, v in d.effects if e.stage != "image" or e.name == "paper_bleed"]
+    # an effect that would not change the plan (a scan's registration, a bleed that
+    # leaves the contours where they are on the optimiser's canvas) is not re-planned
+    mm_per_px = app.canvas.size_mm / app.canvas.pixels
+    plannable = [(e, v) for e, v in d.effects if e.plans(v, mm_per_px)]
+    row["unplanned"] = [e.name for e, v in d.effects if not e.plans(v, mm_per_px)]
     if plannable:
         from torchcalli.sim2real.catalog import save_effects
 
@@ -232,6 +236,8 @@ def summarise(rows: list[dict]) -> dict:
         "outside": len(outside),
         "median_shrink_correct": statistics.median(shrinks) if shrinks else None,
         "replanned": len(replanned),
+        # verdicts whose effects would not change the plan: nothing to re-plan
+        "nothing_to_plan": sum(1 for r in rows if r.get("effects") and "iou_reference" not in r),
         "replanned_closer": len(closer) / len(replanned) if replanned else None,
         "time_s": sum(r["time_s"] for r in rows),
     }

@@ -51,6 +51,7 @@ __all__ = [
     "load_scan",
     "similarity_matrix",
     "resample",
+    "sample",
     "register",
     "gap",
     "overlay_map",
@@ -307,6 +308,28 @@ def resample(image: np.ndarray, pixels: int) -> np.ndarray:
     shrink = image.shape[0] > pixels or image.shape[1] > pixels
     mode = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
     return np.clip(cv2.resize(image, (pixels, pixels), interpolation=mode), 0.0, 1.0)
+
+
+def sample(image: np.ndarray, pixels: int) -> np.ndarray:
+    """(H, W) ink -> (pixels, pixels): the ink at the new pixels' centres (bilinear).
+
+    The model's rasteriser samples its ink field at pixel centres; an area average
+    would soften the observed edges by the new pixel's box, a gap the model has not
+    and the effects would be fitted to close (a thinning bleed, on 128 px)."""
+    if image.shape == (pixels, pixels):
+        return image
+    h, w = image.shape
+    centres = (np.arange(pixels) + 0.5) / pixels
+    map_x = np.broadcast_to((centres * w - 0.5)[None, :], (pixels, pixels)).astype(np.float32)
+    map_y = np.broadcast_to((centres * h - 0.5)[:, None], (pixels, pixels)).astype(np.float32)
+    out = cv2.remap(
+        np.asarray(image, dtype=np.float32),
+        map_x,
+        map_y,
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+    return np.clip(out.astype(np.float64), 0.0, 1.0)
 
 
 def _blur(image: np.ndarray, sigma_px: float) -> np.ndarray:

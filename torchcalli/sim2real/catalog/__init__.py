@@ -123,6 +123,12 @@ class Effect:
         effect acts, the ink matches the original; default: unchanged."""
         return reference
 
+    def plans(self, values: Tensor, mm_per_px: float) -> bool:
+        """Whether the optimiser plans differently for the effect at ``values`` on a
+        canvas of ``mm_per_px``: effects of the path and the brush always, effects of
+        the image when they change the reference aimed at (default: not)."""
+        return self.stage != "image"
+
     @property
     def identity(self) -> Tensor:
         return torch.tensor([p.identity for p in self.params], dtype=torch.float64)

@@ -19,6 +19,8 @@ from torchcalli.sim2real.catalog import Effect, Param, register
 
 #: Largest kernel half-width, in sigmas.
 TRUNCATE = 3.0
+#: A contour move below this share of a pixel is not planned for.
+MIN_MOVE_PX = 0.05
 
 
 def gaussian_blur(image, sigma_px, max_sigma_px: float):
@@ -55,25 +57,60 @@ class PaperBleed(Effect):
         """Aim for the reference thinned so that the bleed grows it back: each stroke
         image's 0.5 contour moved inward by as far as the bleed moves it outward, to
         1 / SUPERSAMPLE of a pixel."""
-        theta = values.to(reference)[None]
-        radius_px = self.growth_mm(theta, mm_per_px) / mm_per_px
-        if abs(radius_px) < 0.05:
+        radius_px = self._growth_px(values, mm_per_px)
+        if abs(radius_px) < MIN_MOVE_PX:
             return reference
         return move_contours(reference, -radius_px)
 
+    def plans(self, values, mm_per_px: float) -> bool:
+        """When the bleed moves the contours by MIN_MOVE_PX of a pixel or more."""
+        return abs(self._growth_px(values, mm_per_px)) >= MIN_MOVE_PX
+
+    def _growth_px(self, values, mm_per_px: float) -> float:
+        theta = torch.as_tensor(values, dtype=torch.float64)[None]
+        return self.growth_mm(theta, mm_per_px) / mm_per_px
+
     def growth_mm(self, theta, mm_per_px: float) -> float:
         """How far the 0.5 contour of a 4 mm wide band (the typical stroke) moves out
-        under the bleed, mm; measured on a raster SUPERSAMPLE times finer."""
-        fine = mm_per_px / SUPERSAMPLE
-        w = round(4.0 / fine)
-        half = math.ceil(TRUNCATE * self.params[0].upper / fine) + w
-        band = torch.zeros(1, 3, 2 * half, dtype=theta.dtype)
-        band[..., half - w // 2 : half - w // 2 + w] = 1.0
-        inked = float((self.image(band, theta, fine)[0, 1] > 0.5).sum())
-        return (inked - w) / 2.0 * fine
+        under the bleed, mm, on the raster the bleed works on (mm_per_px).
+
+        The fit blurs that raster's samples, and how far a blur of given sigma moves
+        the contour depends on the pixel (under a pixel, centre samples move little
+        ink: 东, validation seed 10, fitted sigma 0.39 mm at 0.94 mm a pixel, grows
+        the strokes 0.02 mm there and 0.5 mm on a raster 8 times finer), so it is
+        measured there: the band's edges at PHASES sub-pixel offsets, each 0.5
+        crossing interpolated between pixels, the interpolation's own bias taken
+        off by measuring the band without the bleed the same way."""
+        w = 4.0 / mm_per_px
+        half = math.ceil(TRUNCATE * self.params[0].upper / mm_per_px + w)
+        x = torch.arange(-half, half + 1, dtype=theta.dtype) - 0.5 / PHASES
+        left = -w / 2 + torch.arange(PHASES, dtype=theta.dtype)[:, None] / PHASES
+        cover = (torch.minimum(x + 0.5, left + w) - torch.maximum(x - 0.5, left)).clamp(0, 1)
+        band = cover[:, None, :]  # (PHASES, 1, N): one problem a phase
+        bled = self.image(band, theta.expand(PHASES, -1), mm_per_px)[:, 0]
+        return float((_width(bled) - _width(cover)).mean()) / 2.0 * mm_per_px
 
 
-#: How much finer than the canvas the bleed's growth and the moved contours are drawn.
+def _width(rows):
+    """(R, N) profiles -> (R,) width of their > 0.5 run, pixels, crossings interpolated."""
+    out = []
+    for p in rows.tolist():
+        inside = [i for i, v in enumerate(p) if v > 0.5]
+        if not inside:
+            out.append(0.0)
+            continue
+        a, b = inside[0], inside[-1]
+        lo = a - (p[a] - 0.5) / (p[a] - p[a - 1])
+        hi = b + (p[b] - 0.5) / (p[b] - p[b + 1])
+        out.append(hi - lo)
+    return torch.tensor(out)
+
+
+#: Sub-pixel offsets of the band's edges that :meth:`PaperBleed.growth_mm` averages.
+PHASES = 8
+
+
+#: How much finer than the canvas the moved contours are drawn.
 SUPERSAMPLE = 8
 
 
