@@ -392,29 +392,37 @@ def throughput(chars: Sequence[str], cfg: AppConfig, log=None) -> list[str]:
     j_gib /= 8 * 2**30
     rss_before = peak_rss_mib() / 1024
     load = [os.getloadavg()[0]]
-    cpu = time.process_time()
-    t0 = time.perf_counter()
-    batch = optimize_characters(list(chars), cfg)
-    t_batch = time.perf_counter() - t0
-    cpu_batch = time.process_time() - cpu
-    load.append(os.getloadavg()[0])
+
+    def timed(run):  # -> (what run() returns, wall s, CPU s); notes the load after it
+        cpu, t0 = time.process_time(), time.perf_counter()
+        out = run()
+        wall, cpu = time.perf_counter() - t0, time.process_time() - cpu
+        load.append(os.getloadavg()[0])
+        return out, wall, cpu
+
+    batch, t_batch, cpu_batch = timed(lambda: optimize_characters(list(chars), cfg))
     rss_batch = peak_rss_mib() / 1024
     if log is not None:
         log(f"[throughput] batch of {len(chars)} characters: {t_batch:.1f} s")
-    singles = []
-    cpu = time.process_time()
-    t0 = time.perf_counter()
-    for i, c in enumerate(chars, 1):
-        singles.append(optimize_character(c, cfg))
-        if log is not None:
-            elapsed = time.perf_counter() - t0
-            log(
-                f"[throughput single {i}/{len(chars)}] {c}: elapsed {elapsed:.1f} s, "
-                f"ETA {elapsed / i * (len(chars) - i) / 60:.1f} min"
-            )
-    t_single = time.perf_counter() - t0
-    cpu_single = time.process_time() - cpu
-    load.append(os.getloadavg()[0])
+    # the same batch padded to its widest problem (optimize.batch_by_width false)
+    padded_cfg = replace(cfg, optimize=replace(cfg.optimize, batch_by_width=False))
+    padded, t_padded, cpu_padded = timed(lambda: optimize_characters(list(chars), padded_cfg))
+    if log is not None:
+        log(f"[throughput] one batch padded to its widest: {t_padded:.1f} s")
+
+    def one_by_one() -> list:
+        singles, t0 = [], time.perf_counter()
+        for i, c in enumerate(chars, 1):
+            singles.append(optimize_character(c, cfg))
+            if log is not None:
+                elapsed = time.perf_counter() - t0
+                log(
+                    f"[throughput single {i}/{len(chars)}] {c}: elapsed {elapsed:.1f} s, "
+                    f"ETA {elapsed / i * (len(chars) - i) / 60:.1f} min"
+                )
+        return singles
+
+    singles, t_single, cpu_single = timed(one_by_one)
 
     def err(results) -> float:
         return sum(r.metrics["pixel_error"]["optimized"] for r in results)
@@ -429,12 +437,16 @@ def throughput(chars: Sequence[str], cfg: AppConfig, log=None) -> list[str]:
         "",
         "| run | wall s | characters / s | CPU s | load 1-min | pixel error sum (chosen orders) |",
         "|---|---:|---:|---:|---:|---:|",
-        f"| optimize_characters, one batch | {t_batch:.1f} | {len(chars) / t_batch:.3f} "
+        f"| optimize_characters, batched by width | {t_batch:.1f} | {len(chars) / t_batch:.3f} "
         f"| {cpu_batch:.1f} | {load[0]:.2f} → {load[1]:.2f} | {err(batch):.3f} |",
+        f"| optimize_characters, one batch padded to its widest | {t_padded:.1f} "
+        f"| {len(chars) / t_padded:.3f} | {cpu_padded:.1f} | {load[1]:.2f} → {load[2]:.2f} "
+        f"| {err(padded):.3f} |",
         f"| optimize_character x {len(chars)} | {t_single:.1f} | {len(chars) / t_single:.3f} "
-        f"| {cpu_single:.1f} | {load[1]:.2f} → {load[2]:.2f} | {err(singles):.3f} |",
+        f"| {cpu_single:.1f} | {load[2]:.2f} → {load[3]:.2f} | {err(singles):.3f} |",
         "",
-        f"Batch speed-up {t_single / t_batch:.2f}x (wall), {cpu_single / cpu_batch:.2f}x (CPU); "
+        f"Batch speed-up {t_single / t_batch:.2f}x (wall), {cpu_single / cpu_batch:.2f}x (CPU) "
+        f"against single runs; {t_padded / t_batch:.2f}x (wall) against the padded batch; "
         f"same chosen orders for {same}/{len(chars)} characters.",
         f"Memory: J of all {n_prob} problems at once is {j_gib:.2f} GiB; peak RSS "
         f"{rss_before:.2f} GiB before the batch, {rss_batch:.2f} GiB after it "

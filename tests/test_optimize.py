@@ -112,6 +112,59 @@ def test_batch_of_characters_equals_single_runs():
         torch.testing.assert_close(single.nodes, batched.nodes, atol=1e-3, rtol=1e-4)
 
 
+def test_strokes_are_batched_by_width_where_padding_costs_more_than_a_batch():
+    from torchcalli.canvas import Canvas
+    from torchcalli.chars import load_character
+    from torchcalli.optimize.problems import stroke_breaks
+    from torchcalli.optimize.run import BATCH_COLUMNS, width_groups
+    from torchcalli.traj import ONE_PIECE, piece_columns
+
+    opt = OptimizeConfig()
+    canvas = Canvas(size_mm=120.0, pixels=128)
+
+    def medians(chars):
+        return [m for c in chars for m in load_character(c).medians_mm(canvas)]
+
+    def width(median):
+        cut = stroke_breaks(median, opt)
+        orders = opt.orders if cut == ONE_PIECE else opt.piece_orders
+        return max(piece_columns(n, cut) for n in orders), len(orders)
+
+    many = medians("一三东中书乱二人写口国墨大天字学")
+    groups = width_groups(many, opt)
+    assert sorted(s for g in groups for s in g) == list(range(len(many)))
+    assert len(groups) > 1
+    for g in groups:  # within a batch, padding each narrower width costs < a batch
+        top = max(width(many[s])[0] for s in g)
+        for w in {width(many[s])[0] for s in g}:
+            rows = sum(width(many[s])[1] for s in g if width(many[s])[0] == w)
+            assert rows * (top - w) < BATCH_COLUMNS
+    # the batches' padded columns: less than half of one batch padded to the widest
+    cells = [(max(width(many[s])[0] for s in g), sum(width(many[s])[1] for s in g)) for g in groups]
+    one = max(w for w, _ in cells) * sum(n for _, n in cells)
+    assert sum(w * n for w, n in cells) < 0.5 * one
+    # 思: two strokes in pieces among nine, not worth a batch of their own
+    assert width_groups(medians("思"), opt) == [list(range(9))]
+
+
+def test_batches_by_width_solve_what_one_padded_batch_solves(monkeypatch):
+    # 写 has strokes in pieces: one batch padded to the widest against a batch a width
+    # (every width its own batch: at this small size padding would cost less)
+    from torchcalli.canvas import Canvas
+    from torchcalli.chars import load_character
+    from torchcalli.optimize import run
+
+    monkeypatch.setattr(run, "BATCH_COLUMNS", 0)
+    cfg = small(dtype="float64")
+    medians = load_character("写").medians_mm(Canvas(size_mm=120.0, pixels=64))
+    assert len(run.width_groups(medians, cfg.optimize)) > 1
+    grouped = optimize_character("写", cfg)
+    cfg.optimize.batch_by_width = False
+    padded = optimize_character("写", cfg)
+    assert torch.equal(grouped.orders, padded.orders)
+    torch.testing.assert_close(grouped.nodes, padded.nodes, atol=1e-3, rtol=1e-4)
+
+
 def test_chosen_orders_below_the_padding():
     # every stroke may pick an order below the largest tried; nodes stay padded
     res = optimize_character("二", small(orders=[3, 8], samples=12, draw_samples=12))

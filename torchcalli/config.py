@@ -102,6 +102,10 @@ class OptimizeConfig:
     # order is chosen (metrics' per-stroke pixel_error is then that canvas'); 0: one
     # resolution
     refine_pixels: int = 0
+    # freshly dipped strokes are solved in one LM batch per node width (a stroke in
+    # pieces has up to P N + 1 columns, the others Nmax + 1) instead of one batch
+    # padded to the widest; false: one batch
+    batch_by_width: bool = True
 
 
 @dataclass

@@ -270,22 +270,27 @@ class DynamicBrush:
 
     def friction_run_jvp(
         self, primals: tuple[Tensor, ...], tangents: tuple[Tensor, ...]
-    ) -> tuple[Tensor, Tensor]:
-        """Tangents of :meth:`friction_run`'s outputs, given its inputs' (same order;
-        the tangents may carry a leading batch of directions, (T, ...)).
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """:meth:`friction_run`'s outputs and their tangents, given its inputs' (same
+        order; the tangents may carry a leading batch of directions, (T, ...)).
 
-        The derivative of :meth:`_friction`, step by step, as torch's forward mode
-        takes it: ``where`` picks the tangent of its branch, ``minimum`` the smaller
-        input's (the mean of both at a tie), ``relu`` passes it where its input > 0.
+        The outputs are :meth:`friction_run`'s to the bit (the same operations). The
+        tangents are the derivative of :meth:`_friction`, step by step, as torch's
+        forward mode takes it: ``where`` picks the tangent of its branch, ``minimum``
+        the smaller input's (the mean of both at a tie), ``relu`` passes it where its
+        input > 0.
         """
         xy, d, off, o, v = primals
         dxy, dd, doff, do, dv = tangents
         r, eps = self.root_ratio, self.direction_eps
-        offsets, directions = [do], []
+        # each sample's slices taken once: indexing inside the loop was a third of its ops
+        xys, dxys = xy.unbind(1), dxy.unbind(-2)
+        ds, dds, offs, doffs = d.unbind(1), dd.unbind(-1), off.unbind(1), doff.unbind(-1)
+        offsets, directions, d_offsets, d_directions = [o], [], [do], []
         for i in range(1, xy.shape[1]):
-            k, dk = o + r * d[:, i - 1], do + r * dd[..., i - 1]
-            u = xy[:, i] - (xy[:, i - 1] - k[:, None] * v)  # as _friction: xy1 - held
-            du = dxy[..., i, :] - dxy[..., i - 1, :] + dk[..., None] * v + k[:, None] * dv
+            k, dk = o + r * ds[i - 1], do + r * dds[i - 1]
+            u = xys[i] - (xys[i - 1] - k[:, None] * v)  # as _friction: xy1 - held
+            du = dxys[i] - dxys[i - 1] + dk[..., None] * v + k[:, None] * dv
             a, da = u + eps * v, du + eps * dv
             n2 = (a * a).sum(-1, keepdim=True)
             dn2 = 2.0 * (a * da).sum(-1, keepdim=True)
@@ -293,18 +298,25 @@ class DynamicBrush:
             inv = torch.rsqrt(torch.where(ok, n2, torch.ones_like(n2)))
             v1 = torch.where(ok, a, v) * inv
             dv1 = torch.where(ok, (da - 0.5 * dn2 * inv**2 * a) * inv, dv)
-            stay = (v1 * u).sum(-1) - r * d[:, i]
-            dstay = (dv1 * u + v1 * du).sum(-1) - r * dd[..., i]
-            m = torch.minimum(off[:, i], stay)
+            stay = (v1 * u).sum(-1) - r * ds[i]
+            dstay = (dv1 * u + v1 * du).sum(-1) - r * dds[i]
+            m = torch.minimum(offs[i], stay)
             dm = torch.where(
-                off[:, i] < stay,
-                doff[..., i],
-                torch.where(off[:, i] > stay, dstay, 0.5 * (doff[..., i] + dstay)),
+                offs[i] < stay,
+                doffs[i],
+                torch.where(offs[i] > stay, dstay, 0.5 * (doffs[i] + dstay)),
             )
             o, v, do, dv = torch.relu(m), v1, torch.where(m > 0, dm, torch.zeros_like(dm)), dv1
-            offsets.append(do)
-            directions.append(dv)
-        return torch.stack(offsets, dim=-1), torch.stack(directions, dim=-2)
+            offsets.append(o)
+            directions.append(v)
+            d_offsets.append(do)
+            d_directions.append(dv)
+        return (
+            torch.stack(offsets, dim=1),
+            torch.stack(directions, dim=1),
+            torch.stack(d_offsets, dim=-1),
+            torch.stack(d_directions, dim=-2),
+        )
 
     def footprint_tangents(
         self, points: Tensor, tangents: Tensor, init_state: Tensor | None = None
@@ -362,8 +374,9 @@ class DynamicBrush:
         dv0 = torch.stack((-v0[:, 1], v0[:, 0]), dim=-1) * dtheta0[..., None]
         o0 = init_state[:, 5]
         primals = (xy, d, off, o0, v0)
-        o, vs = self.friction_run(*primals)
-        do, dvs = self.friction_run_jvp(primals, (dxy, dd, doff, torch.zeros_like(dtheta0), dv0))
+        o, vs, do, dvs = self.friction_run_jvp(
+            primals, (dxy, dd, doff, torch.zeros_like(dtheta0), dv0)
+        )
         theta = torch.cat((theta0[:, None], torch.atan2(vs[..., 1], vs[..., 0])), dim=1)
         dtheta = torch.cat((dtheta0[..., None], _angle_tangent(vs, dvs)), dim=-1)
         fp = teardrop_footprint(torch.stack((xy[..., 0], xy[..., 1], z, w, d, o, theta), dim=-1))
@@ -423,7 +436,7 @@ class _FrictionRun(torch.autograd.Function):
         tangents = tuple(
             torch.zeros_like(p) if t is None else t for p, t in zip(primals, tangents, strict=True)
         )
-        return ctx.brush.friction_run_jvp(primals, tangents)
+        return ctx.brush.friction_run_jvp(primals, tangents)[2:]
 
     @staticmethod
     def backward(ctx, g_offsets, g_directions):

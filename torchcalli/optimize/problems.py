@@ -25,6 +25,7 @@ __all__ = [
     "character_problems",
     "pixel_error",
     "problem_set",
+    "stroke_breaks",
 ]
 
 
@@ -51,6 +52,11 @@ PIECE_SAMPLES = 3
 PIECE_MM = 5.0
 
 
+def stroke_breaks(median: Tensor, opt: OptimizeConfig) -> tuple[float, ...]:
+    """Where a stroke's median is split into pieces (:func:`torchcalli.traj.corner_breaks`)."""
+    return corner_breaks(median, opt.split_angle, PIECE_SAMPLES / (opt.samples - 1), PIECE_MM)
+
+
 def build_problems(
     medians: Sequence[Tensor],
     references: Tensor,
@@ -61,9 +67,7 @@ def build_problems(
 ) -> Problems:
     rows_stroke, rows_order, rows_breaks = [], [], []
     for s in strokes:  # a stroke split at its corners tries the piece orders instead
-        cut = corner_breaks(
-            medians[s], opt.split_angle, PIECE_SAMPLES / (opt.samples - 1), PIECE_MM
-        )
+        cut = stroke_breaks(medians[s], opt)
         for n in opt.orders if cut == ONE_PIECE else opt.piece_orders:
             rows_stroke.append(s)
             rows_order.append(n)

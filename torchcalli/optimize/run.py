@@ -22,11 +22,17 @@ from torchcalli.chars import Character, load_character
 from torchcalli.errors import TorchcalliError
 from torchcalli.optimize.configure import Setup, aimed_references, schedule_of, setup
 from torchcalli.optimize.evaluate import character_metrics, dense, render_strokes
-from torchcalli.optimize.problems import Problems, build_problems, pixel_error, problem_set
+from torchcalli.optimize.problems import (
+    Problems,
+    build_problems,
+    pixel_error,
+    problem_set,
+    stroke_breaks,
+)
 from torchcalli.optimize.progress import Progress
 from torchcalli.optimize.result import Result
 from torchcalli.simulate import stroke_footprints
-from torchcalli.traj import piece_columns
+from torchcalli.traj import ONE_PIECE, piece_columns
 
 __all__ = [
     "initial_result",
@@ -89,6 +95,40 @@ def refine(prob: Problems, x: Tensor, info: lm.LMInfo, fine, label: str, writer)
     return x_f, merged, err
 
 
+#: An LM batch of its own costs about as much a solver iteration as this many problem
+#: node columns more in a batch (2-core AMD EPYC: 47 ms against 0.36 ms a column, fitted
+#: to the times of 思 and of 16 characters, one batch and by width): narrower strokes
+#: join a wider batch while padding them costs less.
+BATCH_COLUMNS = 128
+
+
+def width_groups(medians, opt) -> list[list[int]]:
+    """Freshly dipped strokes grouped into LM batches by their problems' node columns.
+
+    A batch pads every problem to its widest (a stroke in three pieces of order 5
+    has 16 columns, one polynomial of order 8 has 9), and the Jacobian's cost goes
+    with the columns; from the widest down, the strokes of a narrower width join the
+    batch before them when padding their problems costs fewer than
+    :data:`BATCH_COLUMNS` columns, else they start a batch."""
+    widths: dict[int, list[int]] = {}
+    rows: dict[int, int] = {}
+    for s, median in enumerate(medians):
+        cut = stroke_breaks(median, opt)
+        orders = opt.orders if cut == ONE_PIECE else opt.piece_orders
+        w = max(piece_columns(n, cut) for n in orders)
+        widths.setdefault(w, []).append(s)
+        rows[w] = rows.get(w, 0) + len(orders)
+    groups: list[list[int]] = []
+    top = 0  # the width of the batch being filled
+    for w in sorted(widths, reverse=True):
+        if groups and rows[w] * (top - w) < BATCH_COLUMNS:
+            groups[-1] += widths[w]
+        else:
+            groups.append(list(widths[w]))
+            top = w
+    return [sorted(g) for g in groups]
+
+
 def solve_all(medians, references, dipped, su: Setup, writer, solve: bool, fine=None) -> Solved:
     """Solve every (stroke, order) problem; ``dipped`` (one flag per stroke) from the schedules.
 
@@ -96,7 +136,9 @@ def solve_all(medians, references, dipped, su: Setup, writer, solve: bool, fine=
     the best order of a stroke is then the one of least pixel error there.
     """
     batched = all(dipped)
-    if batched:  # every stroke freshly dipped: all strokes x orders in one batch
+    if batched and su.opt.batch_by_width:  # every stroke freshly dipped: a batch a width
+        groups = width_groups(medians, su.opt)
+    elif batched:  # or all strokes x orders in one batch
         groups = [list(range(len(medians)))]
     else:  # a stroke not dipped starts from stroke s-1's final state: strokes in order
         groups = [[s] for s in range(len(medians))]
