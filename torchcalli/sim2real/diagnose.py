@@ -361,7 +361,7 @@ def select_effects(
             # the chosen effects alone go on from their fit as well: a warm start has
             # the iterations of two rounds, and an added effect must beat that, not the
             # shorter fit (on 笔's arm, validation seed 10, tracking_lag's time scale
-            # went on from 1.23 to 1.46, and a spurious thinning bleed took the credit)
+            # went on from 1.23 to 1.47, and a spurious thinning bleed took the credit)
             hypotheses = [chosen.effects] + [(*chosen.effects, *f.effects) for f in rest]
             refit, *tries = fit_hypotheses(scene, observed, hypotheses, folds, cfg, warm)
             rounds.append([_fit_dict(f) for f in (refit, *tries)])

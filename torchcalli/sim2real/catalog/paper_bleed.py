@@ -77,7 +77,7 @@ class PaperBleed(Effect):
         The fit blurs that raster's samples, and how far a blur of given sigma moves
         the contour depends on the pixel (under a pixel, centre samples move little
         ink: 东, validation seed 10, fitted sigma 0.39 mm at 0.94 mm a pixel, grows
-        the strokes 0.02 mm there and 0.5 mm on a raster 8 times finer), so it is
+        the strokes 0.04 mm there and 0.47 mm on a raster 8 times finer), so it is
         measured there: the band's edges at PHASES sub-pixel offsets, each 0.5
         crossing interpolated between pixels, the interpolation's own bias taken
         off by measuring the band without the bleed the same way."""
