@@ -186,8 +186,9 @@ def trial(index: int, cfg: ValidateConfig, pool: list[str], tmp_dir) -> dict:
     # an effect that would not change the plan (a scan's registration, a bleed that
     # leaves the contours where they are on the optimiser's canvas) is not re-planned
     mm_per_px = app.canvas.size_mm / app.canvas.pixels
-    plannable = [(e, v) for e, v in d.effects if e.plans(v, mm_per_px)]
-    row["unplanned"] = [e.name for e, v in d.effects if not e.plans(v, mm_per_px)]
+    plans = [e.plans(v, mm_per_px) for e, v in d.effects]
+    plannable = [ev for ev, p in zip(d.effects, plans, strict=True) if p]
+    row["unplanned"] = [e.name for (e, _), p in zip(d.effects, plans, strict=True) if not p]
     if plannable:
         from torchcalli.sim2real.catalog import save_effects
 

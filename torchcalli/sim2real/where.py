@@ -318,18 +318,9 @@ def sample(image: np.ndarray, pixels: int) -> np.ndarray:
     and the effects would be fitted to close (a thinning bleed, on 128 px)."""
     if image.shape == (pixels, pixels):
         return image
-    h, w = image.shape
-    centres = (np.arange(pixels) + 0.5) / pixels
-    map_x = np.broadcast_to((centres * w - 0.5)[None, :], (pixels, pixels)).astype(np.float32)
-    map_y = np.broadcast_to((centres * h - 0.5)[:, None], (pixels, pixels)).astype(np.float32)
-    out = cv2.remap(
-        np.asarray(image, dtype=np.float32),
-        map_x,
-        map_y,
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    )
-    return np.clip(out.astype(np.float64), 0.0, 1.0)
+    # OpenCV's bilinear resize reads the source at each new pixel's centre, also when
+    # it shrinks (no area average there, unlike INTER_AREA)
+    return np.clip(cv2.resize(image, (pixels, pixels), interpolation=cv2.INTER_LINEAR), 0.0, 1.0)
 
 
 def _blur(image: np.ndarray, sigma_px: float) -> np.ndarray:
