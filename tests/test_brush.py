@@ -349,7 +349,13 @@ def test_friction_forward_derivative_equals_reverse_mode(root_ratio):
 def test_footprint_tangents_equal_forward_mode(carried):
     """The dynamic brush's hand-written derivative of its marks and of their splats is
     torch.func.jvp's, freshly dipped (theta from the first motion) or carried."""
-    from torchcalli.render import SplatConfig, splat_params, splat_tangents, unchecked_splats
+    from torchcalli.render import (
+        SplatConfig,
+        splat_jacobian,
+        splat_params,
+        splat_tangents,
+        unchecked_splats,
+    )
 
     brush = DynamicBrush(DynamicBrushConfig(inertia_width=0.3, inertia_drag=0.2))
     pts = torch.cat((_wiggly(2, 9, seed=2), _wiggly(1, 9, seed=12)))
@@ -375,6 +381,10 @@ def test_footprint_tangents_equal_forward_mode(carried):
         _, ref_dp = torch.func.jvp(splats, (pts,), (tangents[t],))
         assert ref_dp.abs().max() > 0.1
         torch.testing.assert_close(dp[t], ref_dp, atol=1e-10, rtol=0)
+    # the layout by the chain rule through the marks' six numbers, as the Jacobian takes it
+    torch.testing.assert_close(
+        splat_jacobian(fp, dfp, cfg), dp.permute(1, 2, 3, 0), atol=1e-10, rtol=0
+    )
 
 
 def test_vmap_over_an_outer_batch():

@@ -93,6 +93,7 @@ __all__ = [
     "SPLAT_PARAMS",
     "splat_params",
     "splat_tangents",
+    "splat_jacobian",
     "params_splats",
     "MarkWindows",
     "mark_windows",
@@ -301,6 +302,35 @@ def splat_tangents(fp: Footprint, tangents: Footprint, cfg: SplatConfig) -> Tens
         dim=-1,
     )
     return out.reshape(shape[:2] + (-1, SPLAT_PARAMS))
+
+
+def splat_jacobian(fp: Footprint, tangents: Footprint, cfg: SplatConfig) -> Tensor:
+    """(B, G, 7, T): :func:`splat_tangents` in the layout of :func:`rasterize_jacobian`,
+    by the chain rule through a mark's six numbers (root, direction, width, length).
+
+    The layout is linear in the marks' tangents: it is taken along the six unit
+    tangents (``splat_tangents`` with T = 6), then each mark's (7 K, 6) block times
+    its (6, T) tangents is one batched matmul, instead of the layout's arithmetic
+    on all T tangents of every splat."""
+    B, M = fp.width.shape
+    T = tangents.width.shape[0]
+    unit = torch.eye(6, dtype=fp.width.dtype, device=fp.width.device)[:, None, None]
+    six = Footprint(
+        shape=fp.shape,
+        root=unit[..., 0:2].expand(6, B, M, 2),
+        direction=unit[..., 2:4].expand(6, B, M, 2),
+        width=unit[..., 4].expand(6, B, M),
+        length=unit[..., 5].expand(6, B, M),
+    )
+    layout = splat_tangents(fp, six, cfg)  # (6, B, G, 7)
+    K = layout.shape[2] // M
+    layout = layout.reshape(6, B * M, K * SPLAT_PARAMS).permute(1, 2, 0)
+    marks = torch.cat(
+        (tangents.root, tangents.direction, tangents.width[..., None], tangents.length[..., None]),
+        dim=-1,
+    )  # (T, B, M, 6)
+    rhs = torch.bmm(layout, marks.reshape(T, B * M, 6).permute(1, 2, 0))  # (B M, 7 K, T)
+    return rhs.reshape(B, M * K, SPLAT_PARAMS, T)
 
 
 def footprint_splats(fp: Footprint, cfg: SplatConfig | None = None) -> Splats:
@@ -532,8 +562,9 @@ class MarkWindows:
 
     Attributes:
         ix: (B, M, Px) long pixel columns; iy: (B, M, Py) long pixel rows.
-        mask: (B, M, K, Py, Px) bool, pixel centre inside splat k's cut-off box
-            (the same rule as :func:`splat_windows`) and on the canvas.
+        mask: (B, M, Py, Px, K) bool, pixel centre inside splat k's cut-off box
+            (the same rule as :func:`splat_windows`) and on the canvas; splats
+            last, the layout of the Jacobian's inner products.
         index: (B, M, Py, Px) long flat pixel index ``b*H*W + row*W + col``,
             ``B*H*W`` (one past the end) off the canvas.
     """
@@ -573,9 +604,9 @@ def mark_windows(
     first, last = box[..., 0, :], box[..., 1, :]  # (B, M, K, 2)
     # one block per mark covering the union of its splats' boxes
     ix, iy = _pixel_span(first.amin(dim=2), last.amax(dim=2), canvas)  # (B, M, Px), (B, M, Py)
-    in_x = in_box(ix.unsqueeze(2), first[..., :1], last[..., :1], W)  # (B, M, K, Px)
-    in_y = in_box(iy.unsqueeze(2), first[..., 1:], last[..., 1:], H)
-    mask = in_y.unsqueeze(-1) & in_x.unsqueeze(-2)
+    in_x = in_box(ix.unsqueeze(-1), first[:, :, None, :, 0], last[:, :, None, :, 0], W)
+    in_y = in_box(iy.unsqueeze(-1), first[:, :, None, :, 1], last[:, :, None, :, 1], H)
+    mask = in_y.unsqueeze(3) & in_x.unsqueeze(2)  # (B, M, Py, 1, K) & (B, M, 1, Px, K)
     on_x, on_y = (ix >= 0) & (ix < W), (iy >= 0) & (iy < H)
     flat = problem.view(B, 1, 1, 1) * (H * W) + iy.unsqueeze(-1) * W + ix.unsqueeze(-2)
     on = on_y.unsqueeze(-1) & on_x.unsqueeze(-2)
@@ -583,47 +614,93 @@ def mark_windows(
     return MarkWindows(ix, iy, mask, index)
 
 
-def _density_partials(splats: Splats, windows: MarkWindows, canvas: Canvas):
-    """Density (B, M, K, Py, Px) and its partials (B, M, K, Py, Px, 7) in the splat parameters.
+def _density_features(splats: Splats, windows: MarkWindows, canvas: Canvas):
+    """Density (B, M, Py, Px, K) on the marks' windows, and its derivative in the splat
+    parameters as features (B, M, Py, Px, 7, K) times per-splat coefficients
+    (B, M, K, 7, 7): d rho_k / d s_kp = sum_f features_fk coefficients_kfp.
 
     rho = a e, e = exp(-q/2), q = u^2/sa^2 + v^2/sc^2, u = dx ax + dy ay,
     v = dy ax - dx ay, (dx, dy) = pixel centre - mean; with U = u/sa^2, V = v/sc^2:
     d/dmx = rho (U ax - V ay), d/dmy = rho (U ay + V ax), d/dax = -rho (U dx + V dy),
     d/day = -rho (U dy - V dx), d/dsa = rho U u / sa, d/dsc = rho V v / sc, d/da = e.
+    In coordinates (x, y) from the window's first pixel centre, dx = x - mx, every one
+    of these is a sum over the seven features rho U, rho V, rho U x, rho U y, rho V x,
+    rho V y and e with coefficients of the splat alone, so the pixels pay for seven
+    products and the seven partials are folded into the tangents, per splat.
     """
     h = canvas.mm_per_px
-    B, M, K, Py, Px = windows.mask.shape
+    B, M, Py, Px, K = windows.mask.shape
     dtype = splats.means.dtype
 
-    def per(t: Tensor) -> Tensor:  # (B, G) -> (B, M, K, 1, 1)
-        return t.reshape(B, M, K, 1, 1)
+    def per(t: Tensor) -> Tensor:  # (B, G) -> (B, M, 1, 1, K)
+        return t.reshape(B, M, 1, 1, K)
 
-    mx, my = per(splats.means[..., 0]), per(splats.means[..., 1])
+    origin = ((windows.ix[..., :1].to(dtype) + 0.5) * h, (windows.iy[..., :1].to(dtype) + 0.5) * h)
+    mx = per(splats.means[..., 0]) - origin[0].reshape(B, M, 1, 1, 1)
+    my = per(splats.means[..., 1]) - origin[1].reshape(B, M, 1, 1, 1)
     ax, ay = per(splats.axis[..., 0]), per(splats.axis[..., 1])
     sa, sc = per(splats.sigma[..., 0]), per(splats.sigma[..., 1])
+    x = (torch.arange(Px, dtype=dtype, device=mx.device) * h).reshape(1, 1, 1, Px, 1)
+    y = (torch.arange(Py, dtype=dtype, device=mx.device) * h).reshape(1, 1, Py, 1, 1)
+    # u / sa and v / sc: a row part plus a column part, one full-size add each
+    us = ((x - mx) * (ax / sa)) + ((y - my) * (ay / sa))
+    vs = ((y - my) * (ax / sc)) - ((x - mx) * (ay / sc))
+    e = torch.exp(-0.5 * (us * us + vs * vs)) * windows.mask
     amp = per(splats.amplitude)
-    px = ((windows.ix.to(dtype) + 0.5) * h).reshape(B, M, 1, 1, Px)
-    py = ((windows.iy.to(dtype) + 0.5) * h).reshape(B, M, 1, Py, 1)
-    dx, dy = px - mx, py - my
-    u = dx * ax + dy * ay
-    v = dy * ax - dx * ay
-    big_u, big_v = u / sa**2, v / sc**2
-    e = torch.exp(-0.5 * (u * big_u + v * big_v))
-    e = torch.where(windows.mask, e, torch.zeros_like(e))
+    # written in place, features before splats (each store contiguous in K): a stack
+    # of the seven was the largest copy of the Jacobian
+    out = e.new_empty(B, M, Py, Px, SPLAT_PARAMS, K)
+    ru, rv, rux, ruy, rvx, rvy, e_out = out.unbind(-2)
+    torch.mul(e * us, amp / sa, out=ru)  # rho U
+    torch.mul(e * vs, amp / sc, out=rv)  # rho V
+    torch.mul(ru, x, out=rux)
+    torch.mul(ru, y, out=ruy)
+    torch.mul(rv, x, out=rvx)
+    torch.mul(rv, y, out=rvy)
+    e_out.copy_(e)
     rho = amp * e
-    partials = torch.stack(
+    # coefficients (feature f, parameter p), p as splat_params: mx, my, ax, ay, sa, sc, a
+    c = [t.reshape(B, M, K) for t in (mx, my, ax, ay, sa, sc)]
+    mx, my, ax, ay, sa, sc = c
+    zero, one = torch.zeros_like(mx), torch.ones_like(mx)
+    coefficients = torch.stack(
         (
-            rho * (big_u * ax - big_v * ay),
-            rho * (big_u * ay + big_v * ax),
-            -rho * (big_u * dx + big_v * dy),
-            -rho * (big_u * dy - big_v * dx),
-            rho * big_u * u / sa,
-            rho * big_v * v / sc,
-            e,
+            torch.stack((ax, ay, mx, my, -(mx * ax + my * ay) / sa, zero, zero), -1),  # rho U
+            torch.stack((-ay, ax, my, -mx, zero, -(my * ax - mx * ay) / sc, zero), -1),  # rho V
+            torch.stack((zero, zero, -one, zero, ax / sa, zero, zero), -1),  # rho U x
+            torch.stack((zero, zero, zero, -one, ay / sa, zero, zero), -1),  # rho U y
+            torch.stack((zero, zero, zero, one, zero, -ay / sc, zero), -1),  # rho V x
+            torch.stack((zero, zero, -one, zero, zero, ax / sc, zero), -1),  # rho V y
+            torch.stack((zero, zero, zero, zero, zero, zero, one), -1),  # e
         ),
-        dim=-1,
+        dim=-2,
     )
-    return rho, partials
+    return rho, out, coefficients
+
+
+def _group_windows(marks: Splats, rows: Tensor | None, M: int, B: int, canvas, cfg):
+    """The marks of a group (``rows`` of :func:`_mark_groups`) and their windows."""
+    if rows is None:
+        rows = torch.arange(marks.amplitude.shape[0], device=marks.means.device)
+        mine = marks
+    else:
+        mine = Splats(*(t[rows] for t in _fields(marks)))
+    return mine, mark_windows(mine, marks.amplitude.shape[1], canvas, cfg, rows // M, B)
+
+
+def _mark_groups(marks: Splats, cfg: SplatConfig, canvas: Canvas) -> list[Tensor | None]:
+    """Rows of ``marks`` (N, K) in groups of like window size; [None]: all in one."""
+    if _group_count(marks.amplitude.shape[0]) == 1:
+        return [None]
+    box = cutoff_boxes(marks, cfg.cutoff, canvas)  # (N, K, 2, 2)
+    return _size_groups(box[..., 0, :].amin(1), box[..., 1, :].amax(1), canvas)
+
+
+def _per_mark(splats: Splats, per_mark: int) -> Splats:
+    """(B, M K) splats -> (B M, K): one row per mark."""
+    B, G = splats.amplitude.shape
+    rows = (B * (G // per_mark), per_mark)
+    return Splats(*(t.reshape(rows + t.shape[2:]) for t in _fields(splats)))
 
 
 def rasterize_jacobian(
@@ -664,37 +741,39 @@ def rasterize_jacobian(
     M = G // K
     with torch.no_grad():
         # one row per mark, the rows in groups of like window size (a small batch: one)
-        marks = Splats(*(t.reshape((B * M, K) + t.shape[2:]) for t in _fields(splats)))
+        marks = _per_mark(splats, K)
         rhs = tangents.reshape(B * M, K * SPLAT_PARAMS, C)
-        every = torch.arange(B * M, device=rhs.device)
-        if _group_count(B * M) > 1:
-            box = cutoff_boxes(marks, cfg.cutoff, canvas)  # (B M, K, 2, 2)
-            groups = _size_groups(box[..., 0, :].amin(1), box[..., 1, :].amax(1), canvas)
-        else:
-            groups = [every]
-        parts = []
-        for rows in groups:
-            mine = marks if rows is every else Splats(*(t[rows] for t in _fields(marks)))
-            windows = mark_windows(mine, K, canvas, cfg, problem=rows // M, batch=B)
-            n, _, _, Py, Px = windows.mask.shape
-            rho, partials = _density_partials(mine, windows, canvas)
-            lhs = partials.permute(0, 1, 3, 4, 2, 5).reshape(n, Py * Px, K * SPLAT_PARAMS)
-            d_win = torch.bmm(lhs, rhs if rows is every else rhs[rows])  # (n, Py Px, C)
-            parts.append((windows.index.reshape(-1), rho.sum(dim=2).reshape(-1), d_win))
-        index = torch.cat([p[0] for p in parts])
-        d_win = torch.cat([p[2].reshape(-1, C) for p in parts])
-        density = d_win.new_zeros(B * H * W + 1).index_add(
-            0, index, torch.cat([p[1] for p in parts])
-        )
-        # d ink = exp(-D) dD, applied on the windows (fewer entries than the image)
-        d_win = d_win.reshape(-1, C) * torch.exp(-density[index]).unsqueeze(-1)
+        density = rhs.new_zeros(B * H * W + 1)
+        parts = []  # per group: flat pixel index and dD (pixels, C) of its windows
+        for rows in _mark_groups(marks, cfg, canvas):
+            mine, windows = _group_windows(marks, rows, M, B, canvas, cfg)
+            n, _, Py, Px, _ = windows.mask.shape
+            rho, features, coefficients = _density_features(mine, windows, canvas)
+            mine_rhs = (rhs if rows is None else rhs[rows]).reshape(n, K, SPLAT_PARAMS, C)
+            folded = coefficients.reshape(n, K, SPLAT_PARAMS, SPLAT_PARAMS) @ mine_rhs
+            folded = folded.transpose(1, 2).reshape(n, SPLAT_PARAMS * K, C)  # features first
+            lhs = features.reshape(n, Py * Px, SPLAT_PARAMS * K)
+            d_win = torch.bmm(lhs, folded)  # (n, Py Px, C)
+            index = windows.index.reshape(-1)
+            density.index_add_(0, index, rho.sum(dim=-1).reshape(-1))
+            parts.append((index, d_win.reshape(-1, C)))
         ink = ink_from_density(density[:-1]).reshape(B, H, W)
+        # dD summed over the marks, each group scattered on its own (one concatenation
+        # of them all was a copy as large as the windows); then d ink = exp(-D) dD, a
+        # factor of the pixel alone, on the summed rows (fewer than the windows' entries)
         if not compact:
-            jac = d_win.new_zeros(B * H * W + 1, C).index_add(0, index, d_win)
-            return ink, jac[:-1].reshape(B, H * W, C)
-        slot, pixels = _compact_rows(index, B, H * W)
-        jac = d_win.new_zeros(pixels.numel() + 1, C).index_add(0, slot[index], d_win)
-        return ink, jac[:-1].reshape(pixels.shape + (C,)), pixels
+            jac = rhs.new_zeros(B * H * W + 1, C)
+            for index, d_win in parts:
+                jac.index_add_(0, index, d_win)
+            return ink, (jac[:-1] * torch.exp(-density[:-1, None])).reshape(B, H * W, C)
+        slot, pixels = _compact_rows(torch.cat([p[0] for p in parts]), B, H * W)
+        jac = rhs.new_zeros(pixels.numel() + 1, C)
+        for index, d_win in parts:
+            jac.index_add_(0, slot[index], d_win)
+        # a padding row's pixel (H*W) reads the next problem's first: its row is zero
+        flat = (torch.arange(B, device=pixels.device)[:, None] * (H * W) + pixels).reshape(-1)
+        jac = jac[:-1] * torch.exp(-density[flat, None])
+        return ink, jac.reshape(pixels.shape + (C,)), pixels
 
 
 def _compact_rows(index: Tensor, batch: int, n: int) -> tuple[Tensor, Tensor]:

@@ -53,8 +53,8 @@ from torchcalli.render import (
     params_splats,
     rasterize_jacobian,
     render_footprint,
+    splat_jacobian,
     splat_params,
-    splat_tangents,
     unchecked_splats,
 )
 from torchcalli.schedule import Schedule
@@ -360,13 +360,11 @@ def render_jacobian(
             fp, dfp = brush.footprint_tangents(
                 torch.einsum("bmk,bck->bmc", matrix, nodes), tangents, init_state
             )
-            splats, dp = unchecked_splats(fp, cfg), splat_tangents(fp, dfp, cfg)
+            splats, dp = unchecked_splats(fp, cfg), splat_jacobian(fp, dfp, cfg)
         else:
             p_all, dp = vmap(lambda t: jvp(params, (nodes,), (t.expand(b, 3, n1),)))(eye)
-            splats = params_splats(p_all[0])
+            splats, dp = params_splats(p_all[0]), dp.permute(1, 2, 3, 0)
     per_mark = splats.amplitude.shape[1] // m
     # 3. closed-form window partials, chain rule per mark, scatter into pixels
-    images, *jac = rasterize_jacobian(
-        splats, dp.permute(1, 2, 3, 0), per_mark, canvas, cfg, compact=compact
-    )
+    images, *jac = rasterize_jacobian(splats, dp, per_mark, canvas, cfg, compact=compact)
     return (images.reshape((b,) + canvas.shape), *jac)

@@ -171,30 +171,6 @@ class DynamicBrush:
         carry = torch.full((m,), k, dtype=target.dtype, device=target.device).pow(i)
         return target @ lower.T + start[:, None] * carry
 
-    def _friction(
-        self, xy: Tensor, o: Tensor, d: Tensor, v: Tensor, xy1: Tensor, d1: Tensor, off1: Tensor
-    ) -> tuple[Tensor, Tensor]:
-        """Paper eqs. (8), (9) for one step.
-
-        Args:
-            xy: (B, 2) mm handle, o: (B,) mm offset, d: (B,) mm drag, v: (B, 2) unit
-                V(theta) at step i; xy1: (B, 2) mm handle, d1: (B,) mm drag,
-                off1: (B,) mm Offset(z) at step i + 1.
-        Returns:
-            o1 (B,) mm and v1 (B, 2) unit vector at step i + 1.
-        """
-        held = xy - (o + self.root_ratio * d)[:, None] * v  # eq. (1) when root_ratio = 0
-        u = xy1 - held
-        # eq. (9): the brush turns to the line from the held point to the handle,
-        # anchored direction_eps behind it so that a still handle keeps its direction
-        a = u + self.direction_eps * v
-        n2 = (a * a).sum(-1, keepdim=True)
-        ok = n2 > (1e-3 * self.direction_eps) ** 2
-        v1 = torch.where(ok, a, v) * torch.rsqrt(torch.where(ok, n2, torch.ones_like(n2)))
-        # eq. (8): o = min(Offset(z), Offset'), Offset' keeping the held point in place
-        stay = (v1 * u).sum(-1) - self.root_ratio * d1
-        return torch.relu(torch.minimum(off1, stay)), v1
-
     def step(self, state: Tensor, point: Tensor) -> Tensor:
         """Advance the brush by one commanded point (paper eqs. (3)-(9)).
 
@@ -214,9 +190,14 @@ class DynamicBrush:
         d1 = kd * state[:, 4] + (1.0 - kd) * self.drag(z1)
         theta = state[:, 6]
         v = torch.stack((torch.cos(theta), torch.sin(theta)), dim=-1)
-        o1, v1 = self._friction(
-            state[:, :2], state[:, 5], state[:, 4], v, point[:, :2], d1, self.offset(z1)
+        offsets, directions = self.friction_run(
+            torch.stack((state[:, :2], point[:, :2]), dim=1),
+            torch.stack((state[:, 4], d1), dim=1),
+            self.offset(z1)[:, None].expand(-1, 2),  # sample 0's Offset is not read
+            state[:, 5],
+            v,
         )
+        o1, v1 = offsets[:, 1], directions[:, 0]
         theta1 = torch.atan2(v1[:, 1], v1[:, 0])
         return torch.stack((point[:, 0], point[:, 1], z1, w1, d1, o1, theta1), dim=-1)
 
@@ -261,62 +242,111 @@ class DynamicBrush:
             offsets (B, M) mm (sample 0 is ``o``) and directions (B, M-1, 2), V(theta)
             at samples 1 to M-1.
         """
-        offsets, directions = [o], []
+        return self._friction_loop(xy, d, off, o, v)[:2]
+
+    def _friction_loop(self, xy, d, off, o, v, keep: bool = False) -> tuple[Tensor, ...]:
+        """:meth:`friction_run`; with ``keep`` also each step's move u (B, M-1, 2), Offset'
+        (B, M-1) and whether its anchor was long enough (B, M-1, 1), the values its
+        branches were taken on."""
+        r, eps = self.root_ratio, self.direction_eps
+        # per step i: the held point of step i - 1 (eq. (1) when root_ratio = 0) is
+        # xy_(i-1) - k v, k = o + r d_(i-1), so the handle's move from it is
+        # u = (xy_i - xy_(i-1)) + k v; the slices are taken once, outside the loop
+        moves = (xy[:, 1:] - xy[:, :-1]).unbind(1)
+        rd, offs = (r * d).unbind(1), off.unbind(1)
+        offsets, directions, kept = [o], [], []
         for i in range(1, xy.shape[1]):
-            o, v = self._friction(xy[:, i - 1], o, d[:, i - 1], v, xy[:, i], d[:, i], off[:, i])
+            u = torch.addcmul(moves[i - 1], (o + rd[i - 1])[:, None], v)
+            # eq. (9): the brush turns to the line from the held point to the handle,
+            # anchored direction_eps behind it so that a still handle keeps its direction
+            a = torch.add(u, v, alpha=eps)
+            n2 = (a * a).sum(-1, keepdim=True)
+            ok = n2 > (1e-3 * eps) ** 2
+            v = torch.where(ok, a, v) * torch.where(ok, n2, 1.0).rsqrt()
+            # eq. (8): o = min(Offset(z), Offset'), Offset' keeping the held point in place
+            stay = (v * u).sum(-1) - rd[i]
+            o = torch.relu(torch.minimum(offs[i], stay))
             offsets.append(o)
             directions.append(v)
-        return torch.stack(offsets, dim=1), torch.stack(directions, dim=1)
+            if keep:
+                kept.append((u, stay, ok))
+        out = (torch.stack(offsets, dim=1), torch.stack(directions, dim=1))
+        if not keep:
+            return out
+        return out + tuple(torch.stack(t, dim=1) for t in zip(*kept, strict=True))
 
     def friction_run_jvp(
         self, primals: tuple[Tensor, ...], tangents: tuple[Tensor, ...]
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """:meth:`friction_run`'s outputs and their tangents, given its inputs' (same
-        order; the tangents may carry a leading batch of directions, (T, ...)).
+        order; the tangents may carry leading batch dimensions of directions, (T, ...)).
 
-        The outputs are :meth:`friction_run`'s to the bit (the same operations). The
-        tangents are the derivative of :meth:`_friction`, step by step, as torch's
-        forward mode takes it: ``where`` picks the tangent of its branch, ``minimum``
-        the smaller input's (the mean of both at a tie), ``relu`` passes it where its
-        input > 0.
+        The outputs are :meth:`friction_run`'s (it computes them). The tangents are the
+        derivative of its steps, one by one, as torch's forward mode takes it:
+        ``where`` picks the tangent of its branch, ``minimum`` the smaller input's (the
+        mean of both at a tie), ``relu`` passes it where its input > 0. Each step is
+        linear in the tangents: with s = (do, dv), s_i = A_i s_(i-1) + c_i, where the
+        3 x 3 A_i and the c_i (from the handle's, drag's and Offset's tangents) are
+        read off the primal run for all steps at once; the loop is one small matmul a
+        step (the same derivative op by op was ~50 ops a step, most of a Jacobian's
+        time in the brush).
         """
-        xy, d, off, o, v = primals
-        dxy, dd, doff, do, dv = tangents
+        xy, d, off, o0, v0 = primals
+        dxy, dd, doff, do0, dv0 = tangents
         r, eps = self.root_ratio, self.direction_eps
-        # each sample's slices taken once: indexing inside the loop was a third of its ops
-        xys, dxys = xy.unbind(1), dxy.unbind(-2)
-        ds, dds, offs, doffs = d.unbind(1), dd.unbind(-1), off.unbind(1), doff.unbind(-1)
-        offsets, directions, d_offsets, d_directions = [o], [], [do], []
-        for i in range(1, xy.shape[1]):
-            k, dk = o + r * ds[i - 1], do + r * dds[i - 1]
-            u = xys[i] - (xys[i - 1] - k[:, None] * v)  # as _friction: xy1 - held
-            du = dxys[i] - dxys[i - 1] + dk[..., None] * v + k[:, None] * dv
-            a, da = u + eps * v, du + eps * dv
-            n2 = (a * a).sum(-1, keepdim=True)
-            dn2 = 2.0 * (a * da).sum(-1, keepdim=True)
-            ok = n2 > (1e-3 * eps) ** 2
-            inv = torch.rsqrt(torch.where(ok, n2, torch.ones_like(n2)))
-            v1 = torch.where(ok, a, v) * inv
-            dv1 = torch.where(ok, (da - 0.5 * dn2 * inv**2 * a) * inv, dv)
-            stay = (v1 * u).sum(-1) - r * ds[i]
-            dstay = (dv1 * u + v1 * du).sum(-1) - r * dds[i]
-            m = torch.minimum(offs[i], stay)
-            dm = torch.where(
-                offs[i] < stay,
-                doffs[i],
-                torch.where(offs[i] > stay, dstay, 0.5 * (doffs[i] + dstay)),
-            )
-            o, v, do, dv = torch.relu(m), v1, torch.where(m > 0, dm, torch.zeros_like(dm)), dv1
-            offsets.append(o)
-            directions.append(v)
-            d_offsets.append(do)
-            d_directions.append(dv)
-        return (
-            torch.stack(offsets, dim=1),
-            torch.stack(directions, dim=1),
-            torch.stack(d_offsets, dim=-1),
-            torch.stack(d_directions, dim=-2),
+        offsets, directions, u, stay, ok = self._friction_loop(xy, d, off, o0, v0, keep=True)
+        b, m = d.shape
+        lead = torch.broadcast_shapes(  # the tangents' own leading dimensions
+            dxy.shape[:-3], dd.shape[:-2], doff.shape[:-2], do0.shape[:-1], dv0.shape[:-2]
         )
+        dxy, dd, doff = (t.expand(lead + t.shape[-n:]) for t, n in ((dxy, 3), (dd, 2), (doff, 2)))
+        do0, dv0 = do0.expand(lead + (b,)), dv0.expand(lead + (b, 2))
+        # step i = 1 .. M-1 as friction_run takes it, from step i-1's offset o and direction v
+        o, v, v1 = offsets[:, :-1], torch.cat((v0[:, None], directions[:, :-1]), 1), directions
+        k = o + r * d[:, :-1]
+        a = u + eps * v
+        n2 = (a * a).sum(-1)
+        ok = ok[..., None]  # (B, M-1, 1, 1)
+        inv = torch.rsqrt(torch.where(ok[..., 0, 0], n2, torch.ones_like(n2)))
+        off1 = off[:, 1:]
+        c_off = torch.where(off1 < stay, 1.0, torch.where(off1 > stay, 0.0, 0.5))
+        passes = (torch.minimum(off1, stay) > 0).to(d.dtype)
+        g_stay, g_off = passes * (1 - c_off), passes * c_off  # do_i = g_off doff + g_stay dstay
+        # dv_i = Pd dv + Pv do + Pq q, q = dxy_i - dxy_(i-1) + r v dd_(i-1); where the
+        # anchor is too short the direction is kept: dv_i = dv
+        eye = torch.eye(2, dtype=d.dtype, device=d.device)
+        proj = inv[..., None, None] * (eye - v1[..., :, None] * v1[..., None, :])
+        pq = torch.where(ok, proj, 0.0)
+        pv = (pq @ v[..., None])[..., 0]
+        pd = torch.where(ok, (k + eps)[..., None, None] * proj, eye)
+        # dstay = u . dv_i + v1 . (q + v do + k dv) - r dd_i
+        ua = torch.zeros(b, m - 1, 3, 3, dtype=d.dtype, device=d.device)
+        ua[..., 1:, 0], ua[..., 1:, 1:] = pv, pd
+        ua[..., 0, 0] = g_stay * ((u * pv).sum(-1) + (v1 * v).sum(-1))
+        ua[..., 0, 1:] = g_stay[..., None] * ((u[..., None, :] @ pd)[..., 0, :] + k[..., None] * v1)
+        # the tangents as (B, M, 2 or 1, T): one column per direction of the lead
+        cols = lambda t, n: t.reshape(-1, b, m, n).permute(1, 2, 3, 0)  # noqa: E731
+        tq, tdd, tdoff = cols(dxy, 2), cols(dd, 1), cols(doff, 1)
+        q = tq[:, 1:] - tq[:, :-1] + r * v[..., None] * tdd[:, :-1]
+        cv = pq @ q  # (B, M-1, 2, T)
+        co = (
+            g_stay[..., None, None]
+            * (
+                (u[..., None] * cv).sum(-2, keepdim=True)
+                + (v1[..., None] * q).sum(-2, keepdim=True)
+                - r * tdd[:, 1:]
+            )
+            + g_off[..., None, None] * tdoff[:, 1:]
+        )
+        c = torch.cat((co, cv), dim=2)  # (B, M-1, 3, T)
+        s = torch.cat((do0.reshape(-1, b, 1), dv0.reshape(-1, b, 2)), -1).permute(1, 2, 0)
+        steps = []
+        for i in range(m - 1):
+            s = torch.baddbmm(c[:, i], ua[:, i], s)
+            steps.append(s)
+        out = torch.stack(steps, dim=1).permute(3, 0, 1, 2).reshape(lead + (b, m - 1, 3))
+        d_offsets = torch.cat((do0[..., None], out[..., 0]), dim=-1)
+        return offsets, directions, d_offsets, out[..., 1:]
 
     def footprint_tangents(
         self, points: Tensor, tangents: Tensor, init_state: Tensor | None = None
