@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -224,6 +225,7 @@ def test_non_converged_batch_is_reported_not_raised():
         ({"piece_orders": [2]}, "optimize.piece_orders \\[2\\] out of range"),
         ({"split_angle": 0.0}, "optimize.split_angle must be in"),
         ({"split_angle": 200.0}, "optimize.split_angle must be in"),
+        ({"init": "skeleton"}, "optimize.init must be one of"),
     ],
 )
 def test_bad_settings(opt, match):
@@ -414,3 +416,55 @@ def test_nodes_keep_the_padded_width_when_every_stroke_is_in_pieces():
     assert res.nodes.shape == res.initial_nodes.shape == (4, 3, 9)
     assert not bool(res.nodes[..., 7:].any())
     assert [n.shape[1] for n in res.node_list()] == [7] * 4
+
+
+def _initial_si_against_the_authors_figure(realdata, brush, **opt) -> float:
+    """IoU at 512 px (ink > 0.5) of the initial 思 drawn with these settings against the
+    authors' figure of their initial 思 (simu_init_dynamicBrush.png, 640 px)."""
+    import cv2
+
+    from torchcalli.chars import load_character
+    from torchcalli.optimize import initial_result, render_result, setup
+
+    figure = cv2.imread(str(realdata / "si_simulation" / "simu_init_dynamicBrush.png"), 0)
+    ink = torch.from_numpy(1 - cv2.resize(figure, (512, 512), interpolation=cv2.INTER_AREA) / 255.0)
+    app = AppConfig(brush=brush, tensorboard=False, optimize=OptimizeConfig(**opt))
+    su = setup(app)
+    character = load_character("思")
+    drawn = render_result(initial_result(character, su), character, su)["initial"]
+    return float(iou(drawn, ink.float()))
+
+
+W20 = {"init": "w20", "orders": [5], "split_angle": 180.0}  # their ORDER = 6 CGL nodes
+
+
+def _w20_brush():
+    from omegaconf import OmegaConf
+
+    from torchcalli.brush import DynamicBrushConfig
+
+    yaml = OmegaConf.load(Path(__file__).resolve().parents[1] / "conf" / "brush" / "w20.yaml")
+    return DynamicBrushConfig(**{k: v for k, v in yaml.items() if k != "defaults"})
+
+
+def test_the_authors_initialisation_draws_their_figure_closer(realdata):
+    """brush=w20 optimize.init=w20 (one order-5 polynomial a stroke, as their code) draws
+    the initial 思 much closer to the authors' figure than the defaults: IoU 0.814
+    against 0.407 measured."""
+    from torchcalli.brush import DynamicBrushConfig
+
+    default = _initial_si_against_the_authors_figure(realdata, DynamicBrushConfig())
+    w20 = _initial_si_against_the_authors_figure(realdata, _w20_brush(), **W20)
+    assert default < 0.45 and w20 > 0.80
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="0.814 measured: the splat renderer sums each mark's ink where the authors' "
+    "code keeps the darkest of hard-edged marks, and rotated each mark about a point "
+    "half a pixel from its anchor; their hook of 心 (stroke 7) also lies elsewhere",
+)
+def test_the_authors_figure_is_reproduced_at_512_px(realdata):
+    """The bar: IoU >= 0.95 against the authors' figure of the initial 思."""
+    w20 = _initial_si_against_the_authors_figure(realdata, _w20_brush(), **W20)
+    assert w20 >= 0.95

@@ -160,6 +160,20 @@ def test_nodes_from_median(n):
         assert s == pytest.approx(total * tau[k], abs=1e-9)
 
 
+def test_nodes_from_median_at_equal_time_per_segment():
+    """spacing="segment" (the authors' code): each median segment takes an equal share
+    of time whatever its length; "arc" spaces the nodes by arc length."""
+    median = torch.tensor([[0.0, 0.0], [1.0, 0.0], [11.0, 0.0]], dtype=torch.float64)
+    by_segment = nodes_from_median(median, 2, 5.625, spacing="segment")
+    by_arc = nodes_from_median(median, 2, 5.625)
+    # order 2: nodes at tau = 0, 1/2, 1; tau = 1/2 ends the first of two segments
+    assert torch.allclose(by_segment[:2].T, median, atol=1e-12, rtol=0)
+    assert by_arc[0, 1] == pytest.approx(5.5, abs=1e-12)
+    assert torch.equal(by_segment[2], torch.full((3,), 5.625, dtype=torch.float64))
+    with pytest.raises(TorchcalliError, match="node spacing must be one of"):
+        nodes_from_median(median, 2, 5.625, spacing="time")
+
+
 def test_nodes_from_median_errors():
     with pytest.raises(TorchcalliError, match=r"\(P, 2\)"):
         nodes_from_median(torch.zeros(4, 3), 4, 2.25)

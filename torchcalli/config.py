@@ -89,7 +89,14 @@ class OptimizeConfig:
     # wider than optimised (思 at 512 px: IoU 0.884 against 0.913 drawn at 50)
     samples: int = 80
     draw_samples: int = 80
-    z0: float = 2.25  # initial press depth, mm (the paper's code)
+    # where the nodes start: "median", at equal arc length along the stroke's median
+    # and press depth z0 (this package's default, the better results); "w20", as the
+    # authors' code (Wang et al. 2020) started them: at equal parameter time per
+    # median segment and z = 5.625 mm (their 1.8 x 2.5 x 100 / 8 / 10000 m), z0 unused
+    init: str = "median"
+    # press depth of init=median, mm: this package's choice; the paper's text says only
+    # "a fixed value", the authors' code used 5.625 mm (init=w20)
+    z0: float = 2.25
     z_max: float = 12.0  # upper bound on node press depth, mm
     beta: float = 0.01  # lift-off weight on every node's z^2, per mm^2 (paper eq. (17))
     beta_end: float = 1.0  # extra weight on the last node's z^2: lift at the stroke's end

@@ -41,6 +41,8 @@ __all__ = [
     "piece_columns",
     "piece_matrix",
     "nodes_from_median",
+    "SPACINGS",
+    "INITS",
 ]
 
 #: Polynomial orders tried for every stroke (paper, section V-E: 3 to 8).
@@ -339,8 +341,21 @@ class OrderBatch:
         return torch.einsum("bmk,bck->bmc", self.matrix.to(nodes.dtype), nodes)
 
 
+#: How nodes are placed along a median: at equal arc length, or (the authors' code,
+#: Wang et al. 2020) at equal parameter time per median segment.
+SPACINGS = ("arc", "segment")
+
+#: ``optimize.init`` -> (node spacing, press depth in mm; None: ``optimize.z0``). w20:
+#: the authors' code, z = 1.8 x 2.5 x 100 / 8 / 10000 m = 5.625 mm.
+INITS = {"median": ("arc", None), "w20": ("segment", 5.625)}
+
+
 def nodes_from_median(
-    median_mm: Tensor, n: int, z0: float, breaks: Sequence[float] = ONE_PIECE
+    median_mm: Tensor,
+    n: int,
+    z0: float,
+    breaks: Sequence[float] = ONE_PIECE,
+    spacing: str = "arc",
 ) -> Tensor:
     """Initial node values from a stroke's median polyline (paper, section V-F).
 
@@ -348,12 +363,15 @@ def nodes_from_median(
     so node 0 is the median's first point and node N its last; z is the constant z0.
     In pieces, piece i's nodes sit at tau = b_i + (b_(i+1) - b_i) (1 - t_k) / 2: a
     junction lands on the median at its break (a corner, from :func:`corner_breaks`).
+    With ``spacing="segment"`` each of the P - 1 segments takes an equal share of tau
+    whatever its length (the authors' code): node k at segment index tau_k (P - 1).
 
     Args:
         median_mm: (P, 2) mm, the median polyline in the paper frame, P >= 2.
         n: polynomial order N >= 1 (of each piece).
-        z0: initial press depth in mm (the paper's code: 2.25 mm).
+        z0: initial press depth in mm.
         breaks: (0, ..., 1) of the pieces; default one polynomial.
+        spacing: ``"arc"`` or ``"segment"`` (:data:`SPACINGS`).
     Returns:
         (3, P N + 1) mm node values in the dtype and device of ``median_mm``.
     """
@@ -369,8 +387,12 @@ def nodes_from_median(
         raise TorchcalliError("median contains NaN or infinite coordinates")
     if not isinstance(z0, (int, float)) or not math.isfinite(z0):
         raise TorchcalliError(f"z0 must be a finite number of mm, got {z0!r}")
+    if spacing not in SPACINGS:
+        raise TorchcalliError(f"node spacing must be one of {SPACINGS}, got {spacing!r}")
     pts = median_mm.to(torch.float64)
     seg = torch.linalg.vector_norm(pts[1:] - pts[:-1], dim=1)  # (P-1,)
+    if spacing == "segment":  # every segment one unit long: tau maps to segment index
+        seg = torch.ones_like(seg)
     cum = torch.cat((seg.new_zeros(1), torch.cumsum(seg, dim=0)))  # (P,)
     b = torch.tensor(_check_breaks(breaks), dtype=torch.float64)
     local = (1.0 - cgl_nodes(n)) / 2.0  # (N+1,) from 0 to 1

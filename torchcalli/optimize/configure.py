@@ -16,7 +16,7 @@ from torchcalli.config import AppConfig, OptimizeConfig, resolve_device, to_app_
 from torchcalli.errors import TorchcalliError
 from torchcalli.render import SplatConfig
 from torchcalli.schedule import Schedule
-from torchcalli.traj import MAX_ORDER, MIN_ORDER
+from torchcalli.traj import INITS, MAX_ORDER, MIN_ORDER
 
 __all__ = ["DTYPES", "Setup", "aimed_references", "schedule_of", "setup", "validate"]
 
@@ -51,6 +51,11 @@ def validate(opt: OptimizeConfig, solver: lm.LMConfig) -> None:
     if not (math.isfinite(opt.z_max) and opt.z_max > 0):
         raise TorchcalliError(
             f"optimize.z_max must be > 0 mm (bounds are 0 <= z <= z_max), got {opt.z_max}"
+        )
+    if opt.init not in INITS:
+        raise TorchcalliError(
+            f"optimize.init must be one of {sorted(INITS)}, got {opt.init!r}: median (the "
+            "default) or w20 (the nodes as the authors' code placed them)"
         )
     if not 0 <= opt.z0 <= opt.z_max:
         raise TorchcalliError(

@@ -15,7 +15,14 @@ from torchcalli.optimize.configure import DTYPES, Setup
 from torchcalli.optimize.objective import objective
 from torchcalli.render import SplatConfig
 from torchcalli.simulate import render_points
-from torchcalli.traj import ONE_PIECE, OrderBatch, corner_breaks, nodes_from_median, piece_columns
+from torchcalli.traj import (
+    INITS,
+    ONE_PIECE,
+    OrderBatch,
+    corner_breaks,
+    nodes_from_median,
+    piece_columns,
+)
 
 __all__ = [
     "ProblemSet",
@@ -79,9 +86,11 @@ def build_problems(
     width = batch.n_max + 1
     x0 = torch.zeros(len(rows_order), 3, width, dtype=dtype, device=device)
     beta = torch.zeros(len(rows_order), width, dtype=dtype, device=device)
+    spacing, z0 = INITS[opt.init]
+    z0 = opt.z0 if z0 is None else z0
     for b, (s, n, cut) in enumerate(zip(rows_stroke, rows_order, rows_breaks, strict=True)):
         k = piece_columns(n, cut)
-        x0[b, :, :k] = nodes_from_median(medians[s], n, opt.z0, cut).to(x0)
+        x0[b, :, :k] = nodes_from_median(medians[s], n, z0, cut, spacing).to(x0)
         beta[b, :k] = opt.beta
         beta[b, k - 1] += opt.beta_end
     stroke = torch.tensor(rows_stroke, dtype=torch.long, device=device)
