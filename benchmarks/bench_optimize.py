@@ -365,14 +365,19 @@ def comparison_table(
     return lines
 
 
-def target_line(a: tuple[SolverRun, Scores], b: tuple[SolverRun, Scores]) -> str:
-    """Whether (a) is at least 20x faster than (b) at equal (0.1 %) or lower cost."""
+#: The bars: (a) this many times faster than GTSAM, MINPACK, at equal or lower cost.
+TARGET_GTSAM, TARGET_SCIPY = 100.0, 30.0
+
+
+def target_line(a: tuple[SolverRun, Scores], b: tuple[SolverRun, Scores], times: float) -> str:
+    """Whether (a) is at least ``times`` faster than (b) at equal (0.1 %) or lower cost."""
     ratio = b[0].seconds / a[0].seconds
     cost_a, cost_b = a[1].cost.sum(), b[1].cost.sum()
-    ok = ratio >= 20 and cost_a <= cost_b * (1 + EQUAL_COST_RTOL)
+    ok = ratio >= times and cost_a <= cost_b * (1 + EQUAL_COST_RTOL)
     return (
-        f"Target (a) >= 20x faster than (b) at equal (within {EQUAL_COST_RTOL:.1%}) or lower "
-        f"cost: {'MET' if ok else 'NOT MET'} (speed ratio {ratio:.1f}x, "
+        f"Target (a) >= {times:g}x faster than {b[0].name} at equal (within "
+        f"{EQUAL_COST_RTOL:.1%}) or lower cost: {'MET' if ok else 'NOT MET'} "
+        f"(speed ratio {ratio:.1f}x, "
         f"CPU ratio {b[0].cpu_seconds / a[0].cpu_seconds:.1f}x, "
         f"cost {cost_a:.3f} vs {cost_b:.3f}; (a) lower or equal on "
         f"{int((a[1].cost <= b[1].cost * (1 + 1e-6)).sum())}/{len(a[1].cost)} problems)"
@@ -510,12 +515,14 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     runs = [solve_batch(ps, n, cfg, log)]
     log(f"(a) {runs[0].seconds:.1f} s")
+    targets = [None]  # per run, the bar of (a) against it
     if not args.skip_gtsam:
         runs.append(
             solve_sequential(
                 "(b) GTSAM LM, sequential (paper)", scorers, gtsam_one(cfg, args.fd_step), log
             )
         )
+        targets.append(TARGET_GTSAM)
     if not args.skip_scipy:
         if args.scipy_dtype == su.opt.dtype:
             problems = scorers
@@ -530,6 +537,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                 log,
             )
         )
+        targets.append(TARGET_SCIPY)
     scores = [score(scorers, run.us, h * w) for run in runs]
     out += comparison_table(runs, scores, start, stroke)
     out += [
@@ -542,10 +550,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         "CPU s: this process's CPU time over the solve (all threads), less sensitive than wall "
         "time to other work on the machine; load 1-min: load average at the start and end.",
     ]
-    if not args.skip_gtsam:
-        out += ["", target_line((runs[0], scores[0]), (runs[1], scores[1]))]
-    for run in runs[1:]:
-        out.append(f"Speed ratio {run.name[:3]}/(a): {run.seconds / runs[0].seconds:.1f}x")
+    out.append("")
+    for run, sc, times in zip(runs[1:], scores[1:], targets[1:], strict=True):
+        out.append(target_line((runs[0], scores[0]), (run, sc), times))
     if not args.skip_throughput:
         chars = embedded_characters()[: args.chars]
         out += [""] + throughput(chars, app, log)

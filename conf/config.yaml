@@ -4,6 +4,6 @@
 # line: char=永, optimize.orders=[3,4,5], canvas.pixels=256, schedule.dip_every=0.
 defaults:
   - config_schema
-  - brush: dynamic    # dynamic (the paper's) or simple; brush=calibrated after calibrate.py
+  - brush: dynamic    # dynamic (the paper's), simple, w20 (as the authors' figure); calibrated after calibrate.py
   - robot: panda
   - _self_

@@ -115,5 +115,6 @@ def test_solvers_on_one_problem_decrease_the_cost(bench, problems):
     lines = bench.comparison_table(runs, scores, start, ps.stroke[:1].numpy())
     assert len(lines) == 3 + len(runs)
     assert f"{scores[1].cost.sum():.3f}" in lines[4]
-    line = bench.target_line((batch, scores[0]), (gtsam, scores[1]))
+    line = bench.target_line((batch, scores[0]), (gtsam, scores[1]), bench.TARGET_GTSAM)
     assert f"speed ratio {gtsam.seconds / batch.seconds:.1f}x" in line
+    assert line.startswith(f"Target (a) >= 100x faster than {gtsam.name} at equal")
