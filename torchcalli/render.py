@@ -660,8 +660,7 @@ def _density_features(splats: Splats, windows: MarkWindows, canvas: Canvas):
     e_out.copy_(e)
     rho = amp * e
     # coefficients (feature f, parameter p), p as splat_params: mx, my, ax, ay, sa, sc, a
-    c = [t.reshape(B, M, K) for t in (mx, my, ax, ay, sa, sc)]
-    mx, my, ax, ay, sa, sc = c
+    mx, my, ax, ay, sa, sc = (t.reshape(B, M, K) for t in (mx, my, ax, ay, sa, sc))
     zero, one = torch.zeros_like(mx), torch.ones_like(mx)
     coefficients = torch.stack(
         (
@@ -676,31 +675,6 @@ def _density_features(splats: Splats, windows: MarkWindows, canvas: Canvas):
         dim=-2,
     )
     return rho, out, coefficients
-
-
-def _group_windows(marks: Splats, rows: Tensor | None, M: int, B: int, canvas, cfg):
-    """The marks of a group (``rows`` of :func:`_mark_groups`) and their windows."""
-    if rows is None:
-        rows = torch.arange(marks.amplitude.shape[0], device=marks.means.device)
-        mine = marks
-    else:
-        mine = Splats(*(t[rows] for t in _fields(marks)))
-    return mine, mark_windows(mine, marks.amplitude.shape[1], canvas, cfg, rows // M, B)
-
-
-def _mark_groups(marks: Splats, cfg: SplatConfig, canvas: Canvas) -> list[Tensor | None]:
-    """Rows of ``marks`` (N, K) in groups of like window size; [None]: all in one."""
-    if _group_count(marks.amplitude.shape[0]) == 1:
-        return [None]
-    box = cutoff_boxes(marks, cfg.cutoff, canvas)  # (N, K, 2, 2)
-    return _size_groups(box[..., 0, :].amin(1), box[..., 1, :].amax(1), canvas)
-
-
-def _per_mark(splats: Splats, per_mark: int) -> Splats:
-    """(B, M K) splats -> (B M, K): one row per mark."""
-    B, G = splats.amplitude.shape
-    rows = (B * (G // per_mark), per_mark)
-    return Splats(*(t.reshape(rows + t.shape[2:]) for t in _fields(splats)))
 
 
 def rasterize_jacobian(
@@ -741,15 +715,22 @@ def rasterize_jacobian(
     M = G // K
     with torch.no_grad():
         # one row per mark, the rows in groups of like window size (a small batch: one)
-        marks = _per_mark(splats, K)
+        marks = Splats(*(t.reshape((B * M, K) + t.shape[2:]) for t in _fields(splats)))
         rhs = tangents.reshape(B * M, K * SPLAT_PARAMS, C)
+        every = torch.arange(B * M, device=rhs.device)
+        if _group_count(B * M) > 1:
+            box = cutoff_boxes(marks, cfg.cutoff, canvas)  # (B M, K, 2, 2)
+            groups = _size_groups(box[..., 0, :].amin(1), box[..., 1, :].amax(1), canvas)
+        else:
+            groups = [every]
         density = rhs.new_zeros(B * H * W + 1)
         parts = []  # per group: flat pixel index and dD (pixels, C) of its windows
-        for rows in _mark_groups(marks, cfg, canvas):
-            mine, windows = _group_windows(marks, rows, M, B, canvas, cfg)
+        for rows in groups:
+            mine = marks if rows is every else Splats(*(t[rows] for t in _fields(marks)))
+            windows = mark_windows(mine, K, canvas, cfg, problem=rows // M, batch=B)
             n, _, Py, Px, _ = windows.mask.shape
             rho, features, coefficients = _density_features(mine, windows, canvas)
-            mine_rhs = (rhs if rows is None else rhs[rows]).reshape(n, K, SPLAT_PARAMS, C)
+            mine_rhs = (rhs if rows is every else rhs[rows]).reshape(n, K, SPLAT_PARAMS, C)
             folded = coefficients.reshape(n, K, SPLAT_PARAMS, SPLAT_PARAMS) @ mine_rhs
             folded = folded.transpose(1, 2).reshape(n, SPLAT_PARAMS * K, C)  # features first
             lhs = features.reshape(n, Py * Px, SPLAT_PARAMS * K)
