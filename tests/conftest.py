@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 import torch
+from torch.overrides import TorchFunctionMode
+from torch.utils._python_dispatch import TorchDispatchMode
 
 # The suite never reads or writes the user's cache (a fetched database there would
 # change which characters exist): every test and every script it runs sees an empty
@@ -50,6 +52,46 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "gpu" in item.keywords:
             item.add_marker(skip)
+
+
+class _HostReads(TorchDispatchMode):
+    """Counts the ops that hand tensor values to Python: .item(), bool(), int() and
+    float() (``_local_scalar_dense``), nonzero and boolean-mask indexing, whose output
+    size is the data's. Each is a wait for the device on a GPU."""
+
+    def __init__(self):
+        super().__init__()
+        self.count = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        name = func.__name__.split(".")[0]
+        if name in ("_local_scalar_dense", "nonzero", "masked_select") or (
+            name in ("index", "index_put", "index_put_")
+            and any(isinstance(i, torch.Tensor) and i.dtype == torch.bool for i in args[1] or ())
+        ):
+            self.count += 1
+        return func(*args, **(kwargs or {}))
+
+
+class _ListReads(TorchFunctionMode):
+    """Counts .tolist() and .numpy(), which read values without an op of their own."""
+
+    def __init__(self, reads: _HostReads):
+        super().__init__()
+        self.reads = reads
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        if getattr(func, "__name__", "") in ("tolist", "numpy"):
+            self.reads.count += 1
+        return func(*args, **(kwargs or {}))
+
+
+def host_reads(fn, *args) -> int:
+    """How many times ``fn(*args)`` reads tensor values into Python (:class:`_HostReads`)."""
+    reads = _HostReads()
+    with _ListReads(reads), reads:
+        fn(*args)
+    return reads.count
 
 
 def synthetic_strokes(samples: int = 40) -> list[torch.Tensor]:

@@ -11,6 +11,7 @@ import pytest
 import torch
 from scipy.optimize import least_squares
 
+from tests.conftest import host_reads
 from torchcalli.errors import TorchcalliError
 from torchcalli.lm import (
     REASONS,
@@ -220,11 +221,11 @@ def test_autograd_jacobian_with_value_dependent_code():
     assert torch.allclose(jac, expected, rtol=0, atol=1e-15)
 
 
-def test_damped_step_falls_back_to_lu_and_marks_singular_rows():
+def test_damped_step_solves_indefinite_rows_and_marks_singular_rows():
     from torchcalli.lm import _damped_step
 
-    # row 0 indefinite (Cholesky fails, LU solves), row 1 exactly singular
-    # (both fail: NaN, later rejected), row 2 positive definite
+    # row 0 indefinite (LU solves it), row 1 exactly singular
+    # (NaN, later rejected), row 2 positive definite
     hess = torch.tensor(
         [[[1.0, 0.0], [0.0, -5.0]], [[-1.0, 0.0], [0.0, 1.0]], [[4.0, 1.0], [1.0, 3.0]]],
         dtype=F64,
@@ -237,6 +238,25 @@ def test_damped_step_falls_back_to_lu_and_marks_singular_rows():
         ref = torch.linalg.solve(hess[b] + lam[b] * torch.diag(scale), -grad[b])
         assert torch.allclose(step[b], ref, rtol=1e-12, atol=0)
     assert torch.isnan(step[1]).all()
+
+
+def test_an_iteration_reads_the_device_only_for_which_problems_run():
+    # two reads an iteration (the running problems, then those to linearise), none for
+    # the damped solve, whose fallback once waited on a Cholesky failure flag
+    prob = Rosenbrock([1.0, 2.0, 3.0], [100.0, 1e4, 1e3])
+    x0 = torch.tensor([[-1.2, 1.0], [-2.0, 3.0], [3.5, -2.0]], dtype=F64)
+
+    def reads(iters: int) -> int:
+        run = {}
+
+        def one():
+            run["info"] = solve(prob, x0, jacobian=prob.jacobian, cfg=LMConfig(max_iters=iters))[1]
+
+        count = host_reads(one)
+        assert run["info"].reason_names() == ["max_iters"] * 3  # all ran every iteration
+        return count
+
+    assert reads(5) - reads(2) == 3 * 2
 
 
 def test_default_and_explicit_jacobians_give_same_solution():

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import torchcalli as tc
+from tests.conftest import host_reads
 from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig, SimpleBrushConfig
 from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
@@ -261,6 +262,27 @@ def test_a_trial_step_far_off_the_page_is_a_cost_not_an_error():
     assert torch.allclose((r**2).sum(1), (r_j**2).sum(1))
     cost_far, cost_start = (r**2).sum(1), (ps.residual(ps.x0, index) ** 2).sum(1)
     assert (cost_far > cost_start).all()  # off the page paints nothing: the solver rejects it
+
+
+def test_the_inner_loop_reads_only_window_sizes_from_the_device():
+    # the value checks (NaN, Inf) of the brush and the rasteriser made each residual
+    # call wait for the device five times, besides one read per window size; the
+    # start is checked once, at the entry. Left: the windows' sizes (all groups at
+    # once), and in a Jacobian the covered pixels and their largest count per problem
+    from torchcalli.optimize import character_problems, setup
+    from torchcalli.simulate import render_points
+
+    for cfg, char in ((small(), "二"), (small(orders=[3, 4, 5, 6], samples=80), "思")):
+        su = setup(cfg)
+        ps = character_problems(tc.load_character(char), su)
+        index = torch.arange(len(ps.x0))
+        assert host_reads(ps.residual, ps.x0, index) == 1, char
+        assert host_reads(ps.jacobian, ps.x0, index) == 3, char
+    nan = torch.full((1, 4, 3), float("nan"))
+    with pytest.raises(TorchcalliError, match="NaN"):
+        render_points(nan)  # a user's points are still checked
+    with pytest.raises(TorchcalliError, match="NaN"):
+        su.brush.footprints(nan, None)  # and the brush's check is back on after the solver's
 
 
 def test_nodes_stay_on_the_page():

@@ -313,16 +313,11 @@ def _damped_step(hess: Tensor, grad: Tensor, lam: Tensor, diag_floor: float) -> 
     # units of each variable; the floor keeps ignored variables damped.
     scale = hess.diagonal(dim1=-2, dim2=-1).clamp_min(diag_floor)
     system = hess + torch.diag_embed(lam[:, None] * scale)
-    chol, info = torch.linalg.cholesky_ex(system)
-    step = torch.cholesky_solve(-grad[..., None], chol)[..., 0]
-    failed = info != 0
-    if failed.any():
-        # Cholesky can fail on a system that is only numerically indefinite: LU
-        # fallback; if that fails too the row becomes NaN and is rejected.
-        lu_step, lu_info = torch.linalg.solve_ex(system[failed], -grad[failed])
-        lu_step = torch.where((lu_info == 0)[:, None], lu_step, torch.nan)
-        step = step.index_put((failed.nonzero()[:, 0],), lu_step)
-    return step
+    # LU with partial pivoting, not Cholesky: as fast at these sizes (P <= 48), and it
+    # also solves a system that rounding made indefinite, with no host-side test for
+    # a fallback; a singular row becomes NaN (a rejection)
+    step, info = torch.linalg.solve_ex(system, -grad)
+    return torch.where((info == 0)[:, None], step, torch.nan)
 
 
 def _linearise(
@@ -357,7 +352,7 @@ def _gradient_test(state: _State, rows: Tensor, lo: Tensor, hi: Tensor, tol: flo
     """Stops the problems ``rows`` whose scaled gradient is at most ``tol``."""
     if rows.numel():
         small = _scaled_gradient(state, rows, lo, hi) <= tol
-        state.reason[rows[small]] = GRAD_TOL
+        state.reason[rows] = torch.where(small, GRAD_TOL, state.reason[rows])
 
 
 def _scaled_gradient(state: _State, rows: Tensor, lo: Tensor, hi: Tensor) -> Tensor:

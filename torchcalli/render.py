@@ -72,7 +72,7 @@ import torch
 from torch import Tensor
 
 from torchcalli.canvas import Canvas
-from torchcalli.errors import TorchcalliError
+from torchcalli.errors import TorchcalliError, all_true
 from torchcalli.footprint import DISC, TEARDROP, Footprint
 
 __all__ = [
@@ -184,15 +184,6 @@ def splats_per_mark(shape: str, cfg: SplatConfig) -> int:
     return 1 if shape == DISC else int(cfg.teardrop_splats)
 
 
-def _all_true(flags: Tensor) -> bool:
-    """``bool(flags.all())``, or True under torch.func.vmap, where values cannot steer Python
-    (the unbatched call checks them)."""
-    try:
-        return bool(flags.all())
-    except RuntimeError:
-        return True
-
-
 def _check_footprint(fp: Footprint) -> None:
     if not isinstance(fp, Footprint):
         raise TorchcalliError(f"expected a Footprint, got {type(fp).__name__}")
@@ -217,7 +208,7 @@ def _check_footprint(fp: Footprint) -> None:
         t = getattr(fp, name)
         if not t.is_floating_point():
             raise TorchcalliError(f"footprint.{name} must be a floating-point tensor")
-        if not _all_true(torch.isfinite(t.detach())):
+        if not all_true(torch.isfinite(t.detach())):
             raise TorchcalliError(f"footprint.{name} contains NaN or Inf")
 
 
@@ -358,11 +349,11 @@ def _check_splats(splats: Splats) -> None:
         if tuple(t.shape) != shape:
             raise TorchcalliError(f"splats.{name} must be {shape}, got {tuple(t.shape)}")
     for name in ("means", "axis", "sigma", "amplitude"):
-        if not _all_true(torch.isfinite(getattr(splats, name).detach())):
+        if not all_true(torch.isfinite(getattr(splats, name).detach())):
             raise TorchcalliError(f"splats.{name} contains NaN or Inf")
-    if not _all_true(splats.sigma.detach() > 0):
+    if not all_true(splats.sigma.detach() > 0):
         raise TorchcalliError("splats.sigma must be > 0 mm")
-    if not _all_true(splats.amplitude.detach() >= 0):
+    if not all_true(splats.amplitude.detach() >= 0):
         raise TorchcalliError("splats.amplitude must be >= 0")
 
 
@@ -430,15 +421,24 @@ class SplatWindows:
     index: Tensor
 
 
-def _pixel_span(first: Tensor, last: Tensor, canvas: Canvas) -> tuple[Tensor, Tensor]:
+def _span_sizes(first: Tensor, last: Tensor, canvas: Canvas) -> Tensor:
+    """(..., 2) long: columns and rows of inclusive index ranges clipped to the canvas."""
+    return (last.clamp(max=canvas.pixels - 1) - first.clamp(min=0) + 1).clamp(min=1)
+
+
+def _pixel_span(
+    first: Tensor, last: Tensor, canvas: Canvas, size: tuple[int, int] | None = None
+) -> tuple[Tensor, Tensor]:
     """Pixel columns (..., Px) and rows (..., Py) covering index ranges (..., 2) on the canvas.
 
-    One block size for all (the largest range clipped to the canvas, read once
-    from the data).
+    One block size (Px, Py) for all: ``size``, or the largest range clipped to the
+    canvas, read from the data (a wait for the device).
     """
+    if size is None:
+        sizes = _span_sizes(first, last, canvas).reshape(-1, 2)
+        size = tuple(sizes.amax(dim=0).tolist()) if sizes.numel() else (1, 1)
+    sx, sy = size
     first = first.clamp(min=0)
-    size = (last.clamp(max=canvas.pixels - 1) - first + 1).clamp(min=1)
-    sx, sy = (int(v) for v in size.reshape(-1, 2).amax(dim=0).tolist()) if size.numel() else (1, 1)
     ix = first[..., :1] + torch.arange(sx, device=first.device)
     iy = first[..., 1:] + torch.arange(sy, device=first.device)
     return ix, iy
@@ -450,6 +450,7 @@ def splat_windows(
     cfg: SplatConfig | None = None,
     problem: Tensor | None = None,
     batch: int | None = None,
+    size: tuple[int, int] | None = None,
 ) -> SplatWindows:
     """Per-splat pixel windows (detached; their placement has zero derivative).
 
@@ -459,6 +460,8 @@ def splat_windows(
         cfg: splat settings (``cutoff``).
         problem, batch: (B,) long, the image each row of splats paints into, of
             ``batch`` images (None: row b paints image b).
+        size: the windows' (columns, rows), at least the largest clipped cut-off
+            box's; None: read from the data.
     Returns:
         :class:`SplatWindows`, sized by the largest cut-off box of the batch.
     """
@@ -468,7 +471,7 @@ def splat_windows(
     problem, batch = _problems(problem, batch, B, splats.means.device)
     box = cutoff_boxes(splats, cfg.cutoff, canvas)  # (B, G, 2, 2)
     first, last = box[..., 0, :], box[..., 1, :]
-    ix, iy = _pixel_span(first, last, canvas)  # (B, G, Px), (B, G, Py)
+    ix, iy = _pixel_span(first, last, canvas, size)  # (B, G, Px), (B, G, Py)
     in_x = in_box(ix, first[..., :1], last[..., :1], W)
     in_y = in_box(iy, first[..., 1:], last[..., 1:], H)
     mask = in_y.unsqueeze(-1) & in_x.unsqueeze(-2)
@@ -496,11 +499,15 @@ def _group_count(rows: int) -> int:
     return max(1, min(SIZE_GROUPS, rows // GROUP_ROWS))
 
 
-def _size_groups(first: Tensor, last: Tensor, canvas: Canvas) -> list[Tensor]:
-    """Rows grouped by window size: inclusive pixel ranges (N, 2) -> index tensors."""
-    first = first.clamp(min=0)
-    side = (last.clamp(max=canvas.pixels - 1) - first + 1).amax(-1)
-    return list(side.argsort().chunk(_group_count(first.shape[0])))
+def _size_groups(
+    first: Tensor, last: Tensor, canvas: Canvas
+) -> list[tuple[Tensor, tuple[int, int]]]:
+    """Rows grouped by window size: inclusive pixel ranges (N, 2) -> each group's rows
+    and its window (columns, rows), the sizes of all groups read from the data at once."""
+    sizes = _span_sizes(first, last, canvas)  # (N, 2)
+    groups = sizes.amax(-1).argsort().chunk(_group_count(first.shape[0]))
+    spans = torch.stack([sizes[rows].amax(0) for rows in groups]).tolist()
+    return [(rows, (sx, sy)) for rows, (sx, sy) in zip(groups, spans, strict=True)]
 
 
 def window_density(splats: Splats, windows: SplatWindows, canvas: Canvas) -> Tensor:
@@ -582,6 +589,7 @@ def mark_windows(
     cfg: SplatConfig | None = None,
     problem: Tensor | None = None,
     batch: int | None = None,
+    size: tuple[int, int] | None = None,
 ) -> MarkWindows:
     """Windows covering all cut-off boxes of each mark's K splats (detached).
 
@@ -590,7 +598,7 @@ def mark_windows(
         per_mark: K.
         canvas: the raster.
         cfg: splat settings (``cutoff``).
-        problem, batch: as :func:`splat_windows`.
+        problem, batch, size: as :func:`splat_windows` (``size`` of a mark's window).
     Returns:
         :class:`MarkWindows`, sized by the largest mark of the batch.
     """
@@ -603,7 +611,7 @@ def mark_windows(
     box = cutoff_boxes(splats, cfg.cutoff, canvas).reshape(B, M, K, 2, 2)
     first, last = box[..., 0, :], box[..., 1, :]  # (B, M, K, 2)
     # one block per mark covering the union of its splats' boxes
-    ix, iy = _pixel_span(first.amin(dim=2), last.amax(dim=2), canvas)  # (B, M, Px), (B, M, Py)
+    ix, iy = _pixel_span(first.amin(dim=2), last.amax(dim=2), canvas, size)  # (B, M, Px|Py)
     in_x = in_box(ix.unsqueeze(-1), first[:, :, None, :, 0], last[:, :, None, :, 0], W)
     in_y = in_box(iy.unsqueeze(-1), first[:, :, None, :, 1], last[:, :, None, :, 1], H)
     mask = in_y.unsqueeze(3) & in_x.unsqueeze(2)  # (B, M, Py, 1, K) & (B, M, 1, Px, K)
@@ -722,12 +730,12 @@ def rasterize_jacobian(
             box = cutoff_boxes(marks, cfg.cutoff, canvas)  # (B M, K, 2, 2)
             groups = _size_groups(box[..., 0, :].amin(1), box[..., 1, :].amax(1), canvas)
         else:
-            groups = [every]
+            groups = [(every, None)]
         density = rhs.new_zeros(B * H * W + 1)
         parts = []  # per group: flat pixel index and dD (pixels, C) of its windows
-        for rows in groups:
+        for rows, size in groups:
             mine = marks if rows is every else Splats(*(t[rows] for t in _fields(marks)))
-            windows = mark_windows(mine, K, canvas, cfg, problem=rows // M, batch=B)
+            windows = mark_windows(mine, K, canvas, cfg, problem=rows // M, batch=B, size=size)
             n, _, Py, Px, _ = windows.mask.shape
             rho, features, coefficients = _density_features(mine, windows, canvas)
             mine_rhs = (rhs if rows is every else rhs[rows]).reshape(n, K, SPLAT_PARAMS, C)
@@ -800,9 +808,9 @@ def _rasterize(splats: Splats, canvas: Canvas, cfg: SplatConfig) -> Tensor:
     one = Splats(*(t.reshape((B * G, 1) + t.shape[2:]) for t in _fields(splats)))
     box = cutoff_boxes(one, cfg.cutoff, canvas)[:, 0]  # (B G, 2, 2)
     density = splats.means.new_zeros(B * H * W + 1)
-    for rows in _size_groups(box[:, 0], box[:, 1], canvas):
+    for rows, size in _size_groups(box[:, 0], box[:, 1], canvas):
         mine = Splats(*(t[rows] for t in _fields(one)))
-        windows = splat_windows(mine, canvas, cfg, problem=rows // G, batch=B)
+        windows = splat_windows(mine, canvas, cfg, problem=rows // G, batch=B, size=size)
         values = window_density(mine, windows, canvas).reshape(-1)
         density = density.index_add(0, windows.index.reshape(-1), values)
     return ink_from_density(density[:-1].reshape((B,) + canvas.shape))

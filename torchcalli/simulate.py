@@ -45,7 +45,7 @@ from torch.func import jvp, vmap
 from torchcalli.brush import build_brush
 from torchcalli.brush.config import DynamicBrushConfig
 from torchcalli.canvas import Canvas
-from torchcalli.errors import TorchcalliError
+from torchcalli.errors import TorchcalliError, value_checks
 from torchcalli.footprint import Footprint
 from torchcalli.render import (
     SplatConfig,
@@ -234,14 +234,18 @@ def render_points(
         check: refuse points out of range (|x|, |y| <= 10 m, |z| <= 1 m). The
             optimiser's inner loop passes False: it checked its start once, and a
             trial step far off the page is one the solver rejects, not an error.
+            False also skips the brush's and the rasteriser's checks of values
+            (NaN, Inf, signs; :func:`~torchcalli.errors.value_checks`), each a wait
+            for the device; shapes are still checked.
     Returns:
         (B, H, W) ink in [0, 1], differentiable in ``points``.
     """
     if check:
         _check_points(points)
     brush = as_brush(brush)
-    fp, _ = brush.footprints(points, init_state)
-    return render_footprint(fp, _as_canvas(canvas), splat)
+    with value_checks(check):
+        fp, _ = brush.footprints(points, init_state)
+        return render_footprint(fp, _as_canvas(canvas), splat)
 
 
 def simulate(
@@ -323,7 +327,8 @@ def render_jacobian(
         canvas: the raster (default :class:`Canvas`).
         init_state: (B, 7) start states, or None (freshly dipped); held constant.
         splat: rasteriser settings.
-        check: refuse nodes and points out of range, as :func:`render_points`.
+        check: refuse nodes and points out of range; False skips every check of
+            values, as in :func:`render_points`.
         compact: J only on the pixels the marks' windows cover
             (:func:`~torchcalli.render.rasterize_jacobian`); it is zero elsewhere.
     Returns:
@@ -349,7 +354,7 @@ def render_jacobian(
         return splat_params(unchecked_splats(fp, cfg))
 
     eye = torch.eye(cols, dtype=nodes.dtype, device=nodes.device).reshape(cols, 1, 3, n1)
-    with torch.no_grad():
+    with torch.no_grad(), value_checks(check):
         if check:
             _check_points(torch.einsum("bmk,bck->bmc", matrix, nodes))
         # 1.-2. d splat parameters / dX by forward mode through the brush and the

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from torchcalli.brush.config import SimpleBrushConfig
-from torchcalli.errors import TorchcalliError
+from torchcalli.errors import TorchcalliError, all_true
 from torchcalli.footprint import DISC, Footprint
 
 __all__ = [
@@ -32,21 +32,6 @@ STATE_SIZE = 7
 FIRST_MOTION_MM = 1.0
 
 
-def _all_finite(x: Tensor) -> bool:
-    try:
-        return bool(torch.isfinite(x).all())
-    except RuntimeError:
-        # under torch.func.vmap values cannot steer Python; the unbatched call checks them
-        return True
-
-
-def _all_non_negative(x: Tensor) -> bool:
-    try:
-        return bool((x >= 0).all())
-    except RuntimeError:
-        return True
-
-
 def check_points(points: Tensor) -> None:
     """Check a batch of handle trajectories at the public boundary.
 
@@ -61,7 +46,7 @@ def check_points(points: Tensor) -> None:
         raise TorchcalliError(f"points must be floating point, got {points.dtype}")
     if points.shape[1] < 2:
         raise TorchcalliError(f"points need at least 2 samples per stroke, got {points.shape[1]}")
-    if not _all_finite(points):
+    if not all_true(torch.isfinite(points)):
         raise TorchcalliError("points contain NaN or infinite values: check the trajectory nodes")
 
 
@@ -76,9 +61,9 @@ def check_init_state(init_state: Tensor, points: Tensor) -> None:
     if not isinstance(init_state, Tensor) or tuple(init_state.shape) != (b, STATE_SIZE):
         shape = tuple(init_state.shape) if isinstance(init_state, Tensor) else type(init_state)
         raise TorchcalliError(f"init_state must have shape (B, 7) = ({b}, 7), got {shape}")
-    if not _all_finite(init_state):
+    if not all_true(torch.isfinite(init_state)):
         raise TorchcalliError("init_state contains NaN or infinite values")
-    if not _all_non_negative(init_state[:, 3:6]):
+    if not all_true(init_state[:, 3:6] >= 0):
         raise TorchcalliError("init_state width, drag and offset (columns 3..5) must be >= 0")
 
 
