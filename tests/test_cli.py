@@ -134,3 +134,26 @@ def test_non_ascii_values_in_any_key(tmp_path):
 
 #: Overrides that keep the command-line tests quick (no optimisation).
 FAST: tuple[str, ...] = ("optimize.enabled=false", "tensorboard=false")
+
+
+def test_optimize_loads_no_module_it_does_not_use(tmp_path):
+    # pytorch_kinematics (it loads matplotlib) came with the twin's schema, and sympy
+    # with the first torch.broadcast_shapes: 1.6 s of the 12 s of optimize.py char=思
+    # on a 2-core CPU. Only the robot and the twin's arm build a kinematic chain.
+    args = ["char=一", "canvas.pixels=32", "canvas.eval_pixels=32", "optimize.orders=[3]"]
+    args += ["solver.max_iters=2", "tensorboard=false", f"hydra.run.dir={tmp_path}/run"]
+    probe = (
+        "import runpy, sys\n"
+        f"sys.argv = [{str(REPO / 'scripts' / 'optimize.py')!r}, *{args!r}]\n"
+        "try:\n"
+        "    runpy.run_path(sys.argv[0], run_name='__main__')\n"
+        "finally:\n"
+        "    heavy = ('pytorch_kinematics', 'matplotlib', 'sympy')\n"
+        "    print('LOADED', *(name for name in heavy if name in sys.modules))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, cwd=tmp_path, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "run" / "metrics.json").is_file()  # it did optimise
+    assert done.stdout.splitlines()[-1] == "LOADED", done.stdout

@@ -97,6 +97,14 @@ def teardrop_footprint(states: Tensor) -> Footprint:
     )
 
 
+def _broadcast(*shapes: tuple[int, ...]) -> tuple[int, ...]:
+    """The broadcast of ``shapes`` (expand checks that they agree): torch.broadcast_shapes
+    without its first call's import of torch._refs and sympy, half a second a process."""
+    n = max(map(len, shapes))
+    padded = [(1,) * (n - len(s)) + tuple(s) for s in shapes]
+    return tuple(next((d for d in dims if d != 1), 1) for dims in zip(*padded, strict=True))
+
+
 class DynamicBrush:
     """The paper's dynamic virtual brush with calibrated Width, Drag and Offset.
 
@@ -296,7 +304,7 @@ class DynamicBrush:
         r, eps = self.root_ratio, self.direction_eps
         offsets, directions, u, stay, ok = self._friction_loop(xy, d, off, o0, v0, keep=True)
         b, m = d.shape
-        lead = torch.broadcast_shapes(  # the tangents' own leading dimensions
+        lead = _broadcast(  # the tangents' own leading dimensions
             dxy.shape[:-3], dd.shape[:-2], doff.shape[:-2], do0.shape[:-1], dv0.shape[:-2]
         )
         dxy, dd, doff = (t.expand(lead + t.shape[-n:]) for t, n in ((dxy, 3), (dd, 2), (doff, 2)))

@@ -18,7 +18,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import torch
-from pytorch_kinematics.transforms.rotation_conversions import matrix_to_axis_angle
 from torch import Tensor
 
 from torchcalli.errors import TorchcalliError
@@ -107,6 +106,9 @@ def _newton(
     ``max_step_rad`` per joint, then projected into the joint limits. Converged
     waypoints leave the batch.
     """
+    # pytorch_kinematics, imported where it is used: it takes a second (it loads matplotlib)
+    from pytorch_kinematics.transforms.rotation_conversions import matrix_to_axis_angle
+
     chain = model.chain
     tip = int(chain.get_frame_indices(TIP_LINK)[0])
     q = seed.clone()

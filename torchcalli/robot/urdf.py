@@ -16,13 +16,16 @@ import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import pytorch_kinematics as pk
 import torch
 from torch import Tensor
 
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.config import RobotConfig
+
+if TYPE_CHECKING:  # imported where a chain is built: it takes a second (it loads matplotlib)
+    import pytorch_kinematics as pk
 
 __all__ = ["TIP_LINK", "LinkMesh", "RobotModel", "default_urdf", "load_robot", "rpy_to_matrix"]
 
@@ -277,6 +280,8 @@ def load_robot(cfg: RobotConfig) -> RobotModel:
         ET.SubElement(tool_joint, "child", link=TIP_LINK)
         ET.SubElement(tool_joint, "origin", xyz=f"0 0 {length / 1000.0!r}", rpy="0 0 0")
         data = ET.tostring(root, encoding="unicode")
+        import pytorch_kinematics as pk
+
         with _quiet_urdf_parser():
             chain = pk.build_serial_chain_from_urdf(data, TIP_LINK).to(dtype=torch.float64)
             full_chain = pk.build_chain_from_urdf(data).to(dtype=torch.float64)
