@@ -8,8 +8,10 @@ polynomial orders 3..8, a stroke split at its corners times the piece orders
 renderer, float32). Three solvers minimise the same eq. (17):
 
 (a) this package: one ``torchcalli.lm.solve`` batch of all problems with the
-    fast chain-rule Jacobian, box bounds z in [0, z_max], ``AppConfig().solver``
-    (what ``optimize_character`` does);
+    fast chain-rule Jacobian, box bounds z in [0, z_max], ``AppConfig().solver``,
+    a problem stopped above a lower order of its stroke restarted once from that
+    order's solution (``optimize.restart_from_lower``; what ``optimize_character``
+    does);
 (b) the paper's way: GTSAM's LevenbergMarquardtOptimizer, one CustomFactor per
     (stroke, order) solved one after another, central-difference Jacobian,
     initial lambda 1e3 and lambda * I damping (the authors' code);
@@ -252,6 +254,7 @@ def solve_batch(ps: ProblemSet, n: int, cfg: lm.LMConfig, log=None) -> SolverRun
         active=ps.active[:n],
         cfg=cfg,
         callback=progress,
+        restart=ps.restart,
     )
     _sync(device)
     seconds = time.perf_counter() - start

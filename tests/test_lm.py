@@ -246,17 +246,24 @@ def test_an_iteration_reads_the_device_only_for_which_problems_run():
     prob = Rosenbrock([1.0, 2.0, 3.0], [100.0, 1e4, 1e3])
     x0 = torch.tensor([[-1.2, 1.0], [-2.0, 3.0], [3.5, -2.0]], dtype=F64)
 
-    def reads(iters: int) -> int:
+    def reads(iters: int, restart=None) -> int:
         run = {}
 
         def one():
-            run["info"] = solve(prob, x0, jacobian=prob.jacobian, cfg=LMConfig(max_iters=iters))[1]
+            cfg = LMConfig(max_iters=iters)
+            run["info"] = solve(prob, x0, jacobian=prob.jacobian, cfg=cfg, restart=restart)[1]
 
         count = host_reads(one)
         assert run["info"].reason_names() == ["max_iters"] * 3  # all ran every iteration
         return count
 
     assert reads(5) - reads(2) == 3 * 2
+
+    # a restart adds one: which problems stopped
+    def never(x, cost, rows):
+        return rows[:0], x[:0]
+
+    assert reads(5, never) - reads(2, never) == 3 * 3
 
 
 def test_default_and_explicit_jacobians_give_same_solution():
@@ -309,6 +316,45 @@ def test_callback_once_per_iteration():
     for it, cost, running in seen:
         assert torch.equal(cost, info.cost[:, it])
         assert torch.equal(running, info.iterations > it)
+
+
+# ---------------------------------------------------------------- restarts
+
+
+def two_wells(x, index):
+    """r = [x^2 - 1, 0.3 (x - 1)]: the minimum 0 at x = 1, a local one near x = -1."""
+    return torch.stack([x[:, 0] ** 2 - 1, 0.3 * (x[:, 0] - 1)], dim=-1)
+
+
+def test_a_stopped_problem_goes_on_from_a_better_restart_only():
+    x0 = torch.tensor([[-1.5], [-1.5], [-1.5]], dtype=F64)
+    offers = []
+
+    def restart(x, cost, rows):  # row 0: a start in the better well; row 1: a worse one
+        offers.append(rows.tolist())
+        keep = rows[rows < 2]
+        return keep, torch.where(keep[:, None] == 0, 0.9, 5.0).to(x)
+
+    cfg = LMConfig(max_iters=40, cost_tol=1e-10, step_tol=1e-10)
+    plain, info0 = solve(two_wells, x0, cfg=cfg)
+    x, info = solve(two_wells, x0, cfg=cfg, restart=restart)
+    assert torch.allclose(plain[:, 0], torch.full((3,), -1.0, dtype=F64), atol=0.1)
+    assert x[0, 0] == pytest.approx(1.0, abs=1e-6) and info.cost[0, -1] < 1e-10
+    assert torch.equal(x[1:], plain[1:])  # row 1's worse start was refused, 2 got none
+    assert info.restarts.tolist() == [1, 0, 0]
+    assert sorted(sum(offers, [])) == [0, 1, 2]  # each offered once, row 0 not again
+    assert (info.cost.diff(dim=1) <= 0).all()  # no cost rises, not even at the restart
+    assert int(info.iterations[0]) <= cfg.max_iters  # the restart spends what was left
+
+
+def test_a_restart_that_returns_other_rows_is_refused():
+    x0 = torch.tensor([[-1.5], [-1.4]], dtype=F64)
+
+    def restart(x, cost, rows):
+        return torch.tensor([5]), torch.zeros(1, 1, dtype=F64)
+
+    with pytest.raises(TorchcalliError, match="restart returned rows"):
+        solve(two_wells, x0, cfg=LMConfig(max_iters=40), restart=restart)
 
 
 # ---------------------------------------------------------------- robustness

@@ -14,6 +14,7 @@ from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig, SimpleBru
 from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
 from torchcalli.optimize import Result, composite, iou, optimize_character, optimize_characters
+from torchcalli.optimize.objective import take_batch
 from torchcalli.schedule import ScheduleConfig
 
 
@@ -165,6 +166,42 @@ def test_batches_by_width_solve_what_one_padded_batch_solves(monkeypatch):
     padded = optimize_character("写", cfg)
     assert torch.equal(grouped.orders, padded.orders)
     torch.testing.assert_close(grouped.nodes, padded.nodes, atol=1e-3, rtol=1e-4)
+
+
+def test_a_restart_raises_a_lower_order_to_the_same_trajectory():
+    # order n holds every polynomial of a lower order: a problem stopped above a lower
+    # order of its stroke restarts from that order's nodes, raised, drawing the same
+    # samples (one-piece strokes and strokes in pieces alike); above none, no restart
+    from torchcalli.optimize import setup
+    from torchcalli.optimize.problems import build_problems, problem_set
+
+    su = setup(small(orders=[3, 4, 5], samples=30, draw_samples=30))
+    ch = tc.load_character("思")
+    prob = build_problems(
+        ch.medians_mm(su.canvas), ch.stroke_masks(su.canvas), range(len(ch)), su.opt, None, "cpu"
+    )
+    ps = problem_set(prob, su)
+    assert len(set(prob.breaks)) > 1  # some strokes are in pieces
+    gen = torch.Generator().manual_seed(0)
+    x = ps.x0 + torch.randn(ps.x0.shape, generator=gen) * ps.active
+    cost = {3: 1.0, 4: 2.0, 5: 5.0}
+    cost = torch.tensor([cost[int(n)] for n in prob.order])
+    top = (prob.order == 5).nonzero()[:, 0]
+    rows, raised = ps.restart(x, cost, top)
+    assert torch.equal(rows, top)
+    n1 = x.shape[1] // 3
+    low = torch.stack(
+        [((prob.stroke == prob.stroke[b]) & (prob.order == 3)).nonzero()[0, 0] for b in top]
+    )
+    drawn = prob.batch.dense(x.reshape(-1, 3, n1))
+    again = take_batch(prob.batch, top).dense(raised.reshape(-1, 3, n1))
+    torch.testing.assert_close(again, drawn[low], atol=1e-3, rtol=0)
+    # a problem already below every lower order of its stroke, and order 3, get none
+    cost[top[0]] = 0.5
+    rows, _ = ps.restart(x, cost, torch.cat([top[:1], low[:1]]))
+    assert rows.numel() == 0
+    off = setup(small(restart_from_lower=False))
+    assert problem_set(prob, off).restart is None
 
 
 def test_chosen_orders_below_the_padding():

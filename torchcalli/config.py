@@ -113,6 +113,10 @@ class OptimizeConfig:
     # pieces has up to P N + 1 columns, the others Nmax + 1) instead of one batch
     # padded to the widest; false: one batch
     batch_by_width: bool = True
+    # a problem that stops with iterations left at a cost above that of a lower order of
+    # its stroke starts again, once, from that order's solution raised to its own order
+    # (the same trajectory: order n holds every polynomial of a lower order); false: never
+    restart_from_lower: bool = True
 
 
 @dataclass

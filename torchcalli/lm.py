@@ -18,7 +18,10 @@ holding the variables that a bound blocks; project the trial point onto the
 box bounds, evaluate its cost, accept it when the cost decreases (a NaN or Inf
 step or cost is a rejection), and adapt lambda to the gain ratio.
 Only J^T J (B, P, P) and J^T r (B, P) are kept between iterations, never J, so
-a rejected step reuses the last linearisation at no cost.
+a rejected step reuses the last linearisation at no cost. A caller's ``restart``
+may give a problem that stopped with iterations left one new start (the
+optimiser's: a lower order's solution of the same stroke), taken only where it
+costs less than where the problem stopped.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ __all__ = [
     "LMConfig",
     "LMInfo",
     "ResidualFn",
+    "RestartFn",
     "autograd_jacobian",
     "finite_difference_jacobian",
     "solve",
@@ -59,6 +63,9 @@ _CONVERGED = (COST_TOL, STEP_TOL, GRAD_TOL)
 ResidualFn = Callable[[Tensor, Tensor], Tensor]
 #: jacobian(x (b, P), index (b,) long) -> (r (b, R), J (b, R, P)).
 JacobianFn = Callable[[Tensor, Tensor], tuple[Tensor, Tensor]]
+#: restart(x (B, P), cost (B,), rows (b,) long) -> (rows (c,) long, x (c, P)): new starts
+#: for some of the problems ``rows``, which stopped before their iteration budget was spent.
+RestartFn = Callable[[Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]
 
 
 @dataclass
@@ -147,6 +154,7 @@ class LMInfo:
         reason: (B,) long, index into :data:`REASONS`.
         lambda_: (B,) final damping.
         accepted: (B,) long, number of accepted steps.
+        restarts: (B,) long, new starts taken from ``solve``'s ``restart`` (0 or 1).
     """
 
     cost: Tensor
@@ -155,6 +163,7 @@ class LMInfo:
     reason: Tensor
     lambda_: Tensor
     accepted: Tensor
+    restarts: Tensor
 
     def reason_names(self) -> list[str]:
         """The stopping reason of each problem as a string, length B."""
@@ -239,6 +248,7 @@ class _State:
     reason: Tensor  # (B,) long
     iterations: Tensor  # (B,) long
     accepted: Tensor  # (B,) long
+    restarts: Tensor  # (B,) long
     history: list[Tensor] = field(default_factory=list)
 
 
@@ -378,6 +388,7 @@ def solve(
     active: Tensor | None = None,
     cfg: LMConfig | None = None,
     callback: Callable[[int, Tensor, Tensor, Tensor], None] | None = None,
+    restart: RestartFn | None = None,
 ) -> tuple[Tensor, LMInfo]:
     """Minimises 0.5 |r_b(x_b)|^2 for every problem b of a batch, independently.
 
@@ -394,6 +405,13 @@ def solve(
         cfg: solver settings.
         callback: callback(iteration, x (B, P), cost (B,), running (B,) bool),
             called after each iteration (1, 2, ...) with copies of the state.
+        restart: restart(x (B, P), cost (B,), rows) -> (rows', x'), called after an
+            iteration in which the problems ``rows`` stopped with iterations left (by a
+            tolerance or ``lambda_max``; each problem once), with the batch's state:
+            new starts x' for the problems rows' among them. A new start whose cost
+            is below the problem's goes on from there with a fresh lambda and the
+            iterations left; the others stay stopped, so no problem's cost rises.
+            Adds one wait for the device an iteration (which problems stopped).
     Returns:
         x: (B, P) solution, detached. info: :class:`LMInfo`.
     """
@@ -414,6 +432,7 @@ def solve(
         reason=torch.zeros(n_prob, dtype=torch.long, device=dev),
         iterations=torch.zeros(n_prob, dtype=torch.long, device=dev),
         accepted=torch.zeros(n_prob, dtype=torch.long, device=dev),
+        restarts=torch.zeros(n_prob, dtype=torch.long, device=dev),
     )
     _linearise(jacobian, state, torch.arange(n_prob, device=dev), act, first=True)
     _gradient_test(state, (state.reason == RUNNING).nonzero()[:, 0], lo, hi, cfg.grad_tol)
@@ -433,6 +452,8 @@ def solve(
             if moved.numel():
                 _linearise(jacobian, state, moved, act, first=False)
                 _gradient_test(state, moved, lo, hi, cfg.grad_tol)
+            if restart is not None:
+                _restart(restart, residual, jacobian, state, rows, (lo, hi, act), cfg)
         state.history.append(state.cost.clone())
         if callback is not None:
             callback(it, state.x.clone(), state.cost.clone(), state.reason == RUNNING)
@@ -446,8 +467,57 @@ def solve(
         reason=state.reason,
         lambda_=state.lam,
         accepted=state.accepted,
+        restarts=state.restarts,
     )
     return state.x, info
+
+
+def _restart(
+    restart: RestartFn,
+    residual: ResidualFn,
+    jacobian: JacobianFn,
+    state: _State,
+    ran: Tensor,
+    box: tuple[Tensor, Tensor, Tensor],
+    cfg: LMConfig,
+) -> None:
+    """Offers the problems of ``ran`` that stopped in this iteration, each once, to
+    ``restart``; a new start below the problem's cost runs on from there."""
+    lo, hi, act = box
+    done = state.reason[ran]
+    fresh = (done != RUNNING) & (done != BAD_START) & (state.restarts[ran] == 0)
+    stopped = ran[fresh.nonzero()[:, 0]]
+    if stopped.numel() == 0:
+        return
+    rows, x_new = restart(state.x.clone(), state.cost.clone(), stopped)
+    if rows.numel() == 0:
+        return
+    if not bool(torch.isin(rows, stopped).all()) or tuple(x_new.shape) != (len(rows),) + tuple(
+        state.x.shape[1:]
+    ):
+        raise TorchcalliError(
+            f"restart returned rows {rows.tolist()} and x of shape {tuple(x_new.shape)}; "
+            f"it must return some of the stopped rows {stopped.tolist()} and x (c, "
+            f"{state.x.shape[1]}) for them"
+        )
+    x_old = state.x[rows]
+    x_new = x_new.detach().to(x_old)
+    x_new = torch.where(act[rows], torch.maximum(torch.minimum(x_new, hi[rows]), lo[rows]), x_old)
+    with torch.no_grad():
+        r = residual(x_new, rows).detach().to(x_old.dtype)
+    cost = 0.5 * (r * r).sum(-1)
+    better = (torch.isfinite(cost) & (cost < state.cost[rows])).nonzero()[:, 0]
+    if better.numel() == 0:
+        return
+    rows = rows[better]
+    state.x[rows] = x_new[better]
+    state.cost[rows] = cost[better]
+    state.lam[rows] = cfg.lambda_init
+    state.nu[rows] = 2.0
+    state.reason[rows] = RUNNING
+    state.restarts[rows] += 1
+    _linearise(jacobian, state, rows, act, first=False)
+    _gradient_test(state, rows, lo, hi, cfg.grad_tol)
 
 
 def _iterate(

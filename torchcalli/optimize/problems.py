@@ -32,6 +32,7 @@ __all__ = [
     "character_problems",
     "pixel_error",
     "problem_set",
+    "raised_restart",
     "stroke_breaks",
 ]
 
@@ -149,6 +150,8 @@ class ProblemSet:
         lower, upper: (B, P) box bounds (:func:`bounds`).
         active: (B, P) bool, False at padded nodes.
         stroke, order: (B,) long, which stroke and order each problem is.
+        restart: ``lm.solve``'s restart (:func:`raised_restart`), or None
+            (``optimize.restart_from_lower`` false).
     """
 
     residual: Callable
@@ -159,12 +162,49 @@ class ProblemSet:
     active: Tensor
     stroke: Tensor
     order: Tensor
+    restart: Callable | None = None
 
 
 def problem_set(prob: Problems, su: Setup) -> ProblemSet:
     residual, jacobian = objective(prob, su.brush, su.canvas, su.splat)
     lower, upper, active = bounds(prob, su.opt, su.canvas.size_mm)
-    return ProblemSet(residual, jacobian, prob.x0, lower, upper, active, prob.stroke, prob.order)
+    restart = raised_restart(prob) if su.opt.restart_from_lower else None
+    return ProblemSet(
+        residual, jacobian, prob.x0, lower, upper, active, prob.stroke, prob.order, restart
+    )
+
+
+def raised_restart(prob: Problems) -> Callable:
+    """``lm.solve``'s restart: a stopped problem whose cost is above that of a lower
+    order of its stroke (the same pieces) starts again from that order's current
+    solution, raised to its own order.
+
+    A polynomial of order n is one of every higher order, so the raised nodes draw
+    the same dense trajectory (least squares on the samples, exact up to rounding):
+    only the z and tether terms differ, and the solver takes the start only where its
+    cost is lower. On 思, 15 of the 45 problems restart (the fifth stroke's order 7
+    had stopped at 4.96, its order 5 at 1.86) and the summed cost falls from 201.6
+    to 183.9 (``benchmarks/bench_optimize.py``).
+    """
+    lower = (
+        (prob.stroke[:, None] == prob.stroke[None, :])
+        & (prob.order[None, :] < prob.order[:, None])
+        & torch.tensor([[a == b for b in prob.breaks] for a in prob.breaks], device=prob.x0.device)
+    )  # (B, B): [b, s], s a lower order of b's stroke
+    matrix, mask = prob.batch.matrix, prob.batch.mask  # (B, M, K), (B, K)
+
+    def restart(x: Tensor, cost: Tensor, rows: Tensor) -> tuple[Tensor, Tensor]:
+        best, src = torch.where(lower[rows], cost[None, :], torch.inf).min(dim=1)
+        keep = (best < cost[rows]).nonzero()[:, 0]
+        rows, src = rows[keep], src[keep]
+        n1 = mask.shape[1]
+        dense = torch.einsum("bmk,bck->bmc", matrix[src], x[src].reshape(len(src), 3, n1))
+        # pinv, not lstsq: a padded column of the matrix is zero (rank deficient)
+        nodes = torch.linalg.pinv(matrix[rows].double()) @ dense.double()  # (c, K, 3)
+        nodes = nodes.mT.to(x.dtype) * mask[rows, None, :]
+        return rows, nodes.reshape(len(rows), 3 * n1)
+
+    return restart
 
 
 def character_problems(character: Character, su: Setup) -> ProblemSet:

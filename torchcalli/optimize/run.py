@@ -53,6 +53,7 @@ def solve_problems(prob: Problems, su: Setup, progress) -> tuple[Tensor, lm.LMIn
         active=ps.active,
         cfg=su.solver,
         callback=progress,
+        restart=ps.restart,
     )
 
 
@@ -68,6 +69,7 @@ class Solved:
     cost: Tensor  # (B, T+1)
     iterations: Tensor  # (B,)
     converged: Tensor  # (B,)
+    restarts: Tensor  # (B,) restarts from a lower order (lm.LMInfo.restarts)
     reasons: list[str]
     breaks: tuple[tuple[float, ...], ...]  # (B,) each problem's pieces
 
@@ -90,6 +92,7 @@ def refine(prob: Problems, x: Tensor, info: lm.LMInfo, fine, label: str, writer)
         cost=torch.cat((info.cost, info_f.cost), dim=1),
         iterations=info.iterations + info_f.iterations,
         accepted=info.accepted + info_f.accepted,
+        restarts=info.restarts + info_f.restarts,
     )
     err, _ = pixel_error(prob_f, x_f, fine_su.brush, fine_su.canvas, fine_su.splat)
     return x_f, merged, err
@@ -185,6 +188,7 @@ def solve_all(medians, references, dipped, su: Setup, writer, solve: bool, fine=
         cost=torch.cat([pad(info.cost) for _, _, info, _ in parts]),
         iterations=torch.cat([info.iterations for _, _, info, _ in parts]),
         converged=torch.cat([info.converged for _, _, info, _ in parts]),
+        restarts=torch.cat([info.restarts for _, _, info, _ in parts]),
         reasons=sum((info.reason_names() for _, _, info, _ in parts), []),
         breaks=sum((p.breaks for p, *_ in parts), ()),
     )
@@ -240,6 +244,7 @@ def character_result(
     metrics["problems"] = {
         "count": len(problems),
         "converged": int(solved.converged[problems].sum()),
+        "restarted": int(solved.restarts[problems].sum()),
         "iterations_max": int(solved.iterations[problems].max()),
         "stop_reasons": {r: reasons.count(r) for r in sorted(set(reasons))},
     }
@@ -344,6 +349,7 @@ def unsolved_info(prob: Problems, su: Setup) -> lm.LMInfo:
         reason=zeros,
         lambda_=torch.full((b,), su.solver.lambda_init, device=err.device),
         accepted=zeros,
+        restarts=zeros,
     )
 
 
