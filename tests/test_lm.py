@@ -337,6 +337,7 @@ def test_a_stopped_problem_goes_on_from_a_better_restart_only():
 
     cfg = LMConfig(max_iters=40, cost_tol=1e-10, step_tol=1e-10)
     plain, info0 = solve(two_wells, x0, cfg=cfg)
+    assert (info0.iterations < cfg.max_iters).all()  # each stops with iterations left
     x, info = solve(two_wells, x0, cfg=cfg, restart=restart)
     assert torch.allclose(plain[:, 0], torch.full((3,), -1.0, dtype=F64), atol=0.1)
     assert x[0, 0] == pytest.approx(1.0, abs=1e-6) and info.cost[0, -1] < 1e-10
@@ -344,7 +345,8 @@ def test_a_stopped_problem_goes_on_from_a_better_restart_only():
     assert info.restarts.tolist() == [1, 0, 0]
     assert sorted(sum(offers, [])) == [0, 1, 2]  # each offered once, row 0 not again
     assert (info.cost.diff(dim=1) <= 0).all()  # no cost rises, not even at the restart
-    assert int(info.iterations[0]) <= cfg.max_iters  # the restart spends what was left
+    # the restart runs on in the iterations left: its count goes on from the stop
+    assert info0.iterations[0] < info.iterations[0] <= cfg.max_iters
 
 
 def test_a_restart_that_returns_other_rows_is_refused():

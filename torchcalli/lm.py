@@ -249,6 +249,7 @@ class _State:
     iterations: Tensor  # (B,) long
     accepted: Tensor  # (B,) long
     restarts: Tensor  # (B,) long
+    offered: Tensor  # (B,) bool, given to the caller's restart once stopped
     history: list[Tensor] = field(default_factory=list)
 
 
@@ -406,12 +407,13 @@ def solve(
         callback: callback(iteration, x (B, P), cost (B,), running (B,) bool),
             called after each iteration (1, 2, ...) with copies of the state.
         restart: restart(x (B, P), cost (B,), rows) -> (rows', x'), called after an
-            iteration in which the problems ``rows`` stopped with iterations left (by a
-            tolerance or ``lambda_max``; each problem once), with the batch's state:
-            new starts x' for the problems rows' among them. A new start whose cost
-            is below the problem's goes on from there with a fresh lambda and the
-            iterations left; the others stay stopped, so no problem's cost rises.
-            Adds one wait for the device an iteration (which problems stopped).
+            iteration, before its linearisation, with the batch's state and the
+            problems ``rows`` that have stopped since the last call with iterations
+            left (by a tolerance or ``lambda_max``; each problem once): new starts x'
+            for the problems rows' among them. A new start whose cost is below the
+            problem's goes on from there with a fresh lambda and the iterations left;
+            the others stay stopped, so no problem's cost rises. Adds one wait for
+            the device an iteration (which problems stopped).
     Returns:
         x: (B, P) solution, detached. info: :class:`LMInfo`.
     """
@@ -433,6 +435,7 @@ def solve(
         iterations=torch.zeros(n_prob, dtype=torch.long, device=dev),
         accepted=torch.zeros(n_prob, dtype=torch.long, device=dev),
         restarts=torch.zeros(n_prob, dtype=torch.long, device=dev),
+        offered=torch.zeros(n_prob, dtype=torch.bool, device=dev),
     )
     _linearise(jacobian, state, torch.arange(n_prob, device=dev), act, first=True)
     _gradient_test(state, (state.reason == RUNNING).nonzero()[:, 0], lo, hi, cfg.grad_tol)
@@ -447,13 +450,14 @@ def solve(
         if it == cfg.max_iters:
             state.reason[running] = MAX_ITERS
         else:
+            if restart is not None:  # a restarted problem is linearised with the others
+                _restart(restart, residual, state, (lo, hi, act), cfg)
+                running = state.reason == RUNNING
             # linearise only where a step was accepted and the problem goes on
             moved = (running & state.stale).nonzero()[:, 0]
             if moved.numel():
                 _linearise(jacobian, state, moved, act, first=False)
                 _gradient_test(state, moved, lo, hi, cfg.grad_tol)
-            if restart is not None:
-                _restart(restart, residual, jacobian, state, rows, (lo, hi, act), cfg)
         state.history.append(state.cost.clone())
         if callback is not None:
             callback(it, state.x.clone(), state.cost.clone(), state.reason == RUNNING)
@@ -475,20 +479,19 @@ def solve(
 def _restart(
     restart: RestartFn,
     residual: ResidualFn,
-    jacobian: JacobianFn,
     state: _State,
-    ran: Tensor,
     box: tuple[Tensor, Tensor, Tensor],
     cfg: LMConfig,
 ) -> None:
-    """Offers the problems of ``ran`` that stopped in this iteration, each once, to
-    ``restart``; a new start below the problem's cost runs on from there."""
+    """Offers the problems that stopped with iterations left, each once, to ``restart``;
+    a new start below a problem's cost runs on from there (linearised by the caller:
+    it is marked stale)."""
     lo, hi, act = box
-    done = state.reason[ran]
-    fresh = (done != RUNNING) & (done != BAD_START) & (state.restarts[ran] == 0)
-    stopped = ran[fresh.nonzero()[:, 0]]
+    fresh = (state.reason != RUNNING) & (state.reason != BAD_START) & ~state.offered
+    stopped = fresh.nonzero()[:, 0]
     if stopped.numel() == 0:
         return
+    state.offered[stopped] = True
     rows, x_new = restart(state.x.clone(), state.cost.clone(), stopped)
     if rows.numel() == 0:
         return
@@ -516,8 +519,7 @@ def _restart(
     state.nu[rows] = 2.0
     state.reason[rows] = RUNNING
     state.restarts[rows] += 1
-    _linearise(jacobian, state, rows, act, first=False)
-    _gradient_test(state, rows, lo, hi, cfg.grad_tol)
+    state.stale[rows] = True
 
 
 def _iterate(

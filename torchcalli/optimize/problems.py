@@ -182,15 +182,15 @@ def raised_restart(prob: Problems) -> Callable:
     A polynomial of order n is one of every higher order, so the raised nodes draw
     the same dense trajectory (least squares on the samples, exact up to rounding):
     only the z and tether terms differ, and the solver takes the start only where its
-    cost is lower. On 思, 15 of the 45 problems restart (the fifth stroke's order 7
+    cost is lower. On 思, 14 of the 45 problems restart (the fifth stroke's order 7
     had stopped at 4.96, its order 5 at 1.86) and the summed cost falls from 201.6
-    to 183.9 (``benchmarks/bench_optimize.py``).
+    to 184.1 (``benchmarks/bench_optimize.py``).
     """
-    lower = (
-        (prob.stroke[:, None] == prob.stroke[None, :])
-        & (prob.order[None, :] < prob.order[:, None])
-        & torch.tensor([[a == b for b in prob.breaks] for a in prob.breaks], device=prob.x0.device)
-    )  # (B, B): [b, s], s a lower order of b's stroke
+    ids: dict[tuple[float, ...], int] = {}
+    cut = torch.tensor([ids.setdefault(b, len(ids)) for b in prob.breaks], device=prob.x0.device)
+    # (B, B): [b, s], s a lower order of b's stroke, in the same pieces
+    lower = (prob.stroke[:, None] == prob.stroke[None, :]) & (cut[:, None] == cut[None, :])
+    lower &= prob.order[None, :] < prob.order[:, None]
     matrix, mask = prob.batch.matrix, prob.batch.mask  # (B, M, K), (B, K)
 
     def restart(x: Tensor, cost: Tensor, rows: Tensor) -> tuple[Tensor, Tensor]:
