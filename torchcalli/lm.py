@@ -300,6 +300,11 @@ def _check_inputs(
     return lo, hi, mask
 
 
+def _project(x: Tensor, lo: Tensor, hi: Tensor, active: Tensor, keep: Tensor) -> Tensor:
+    """x projected onto the box [lo, hi] where ``active``, ``keep`` elsewhere (padding)."""
+    return torch.where(active, torch.maximum(torch.minimum(x, hi), lo), keep)
+
+
 def _check_outputs(r: Tensor, jac: Tensor | None, b: int, p: int) -> None:
     """Checks the first residual (and Jacobian) returned by the caller's functions."""
     if not isinstance(r, Tensor) or r.dim() != 2 or r.shape[0] != b:
@@ -422,7 +427,7 @@ def solve(
     jacobian = autograd_jacobian(residual) if jacobian is None else jacobian
     n_prob, n_var = x0.shape
     dev, dt = x0.device, x0.dtype
-    x = torch.where(act, torch.maximum(torch.minimum(x0.detach(), hi), lo), x0.detach())
+    x = _project(x0.detach(), lo, hi, act, x0.detach())
     state = _State(
         x=x.clone(),
         cost=torch.zeros(n_prob, dtype=dt, device=dev),
@@ -505,7 +510,7 @@ def _restart(
         )
     x_old = state.x[rows]
     x_new = x_new.detach().to(x_old)
-    x_new = torch.where(act[rows], torch.maximum(torch.minimum(x_new, hi[rows]), lo[rows]), x_old)
+    x_new = _project(x_new, lo[rows], hi[rows], act[rows], x_old)
     with torch.no_grad():
         r = residual(x_new, rows).detach().to(x_old.dtype)
     cost = 0.5 * (r * r).sum(-1)
@@ -542,8 +547,7 @@ def _iterate(
     free = ~blocked
     hess_free = hess * (free[:, :, None] & free[:, None, :]) + torch.diag_embed(blocked.to(x.dtype))
     delta = _damped_step(hess_free, grad * free, lam, cfg.diag_floor)
-    trial = torch.maximum(torch.minimum(x + delta, hi[rows]), lo[rows])
-    trial = torch.where(act[rows], trial, x)
+    trial = _project(x + delta, lo[rows], hi[rows], act[rows], x)
     step = trial - x
     step_ok = torch.isfinite(step).all(-1)
     # a NaN step is evaluated at x (never at NaN) and then rejected
