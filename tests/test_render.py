@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import itertools
 import math
+from dataclasses import replace
 
 import pytest
 import torch
 from omegaconf import OmegaConf
 
 from tests.reference import rasterize_dense
+from torchcalli import render
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import DISC, TEARDROP, Footprint
@@ -109,6 +112,65 @@ def test_batch_equals_loop(shape):
         torch.testing.assert_close(
             batch[i : i + 1], render_footprint(one, canvas), atol=1e-12, rtol=0
         )
+
+
+def _padded_area(counts: list[int], ends: list[int]) -> int:
+    """``counts[s]`` rows of side s in runs up to the sides ``ends``, each at its end's."""
+    return sum(sum(counts[a + 1 : b + 1]) * b**2 for a, b in itertools.pairwise([0, *ends]))
+
+
+def test_cheapest_runs_are_the_least_padded_area():
+    from torchcalli.render import _cheapest_runs
+
+    g = torch.Generator().manual_seed(11)
+    for _ in range(200):
+        counts = [0] * 20
+        for side in torch.randperm(19, generator=g)[: int(torch.randint(1, 9, (1,), generator=g))]:
+            counts[int(side) + 1] = int(torch.randint(1, 40, (1,), generator=g))
+        runs = int(torch.randint(1, 5, (1,), generator=g))
+        sides = [s for s, c in enumerate(counts) if c]
+        ends = _cheapest_runs(counts, runs)
+        assert 1 <= len(ends) <= runs and ends == sorted(set(ends)) and ends[-1] == sides[-1]
+        assert set(ends) <= set(sides)
+        best = min(
+            _padded_area(counts, [*c, sides[-1]])
+            for k in range(runs)
+            for c in itertools.combinations(sides[:-1], k)
+        )
+        assert _padded_area(counts, ends) == best
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_windows_in_sizes_equal_one_window_size(shape, monkeypatch):
+    # marks 0.5 to 12 mm wide: many window sizes, cut into runs of like size
+    canvas = Canvas(size_mm=64.0, pixels=64)
+    fp = marks(4, 300, shape, span=64.0, seed=12)
+    g = torch.Generator().manual_seed(13)
+    fp = replace(fp, width=0.5 + 11.5 * torch.rand(4, 300, generator=g, dtype=F64) ** 3)
+    cfg = SplatConfig()
+    splats = footprint_splats(fp, cfg)
+    k = splats.amplitude.shape[1] // 300
+    tangents = torch.randn(splats.amplitude.shape + (SPLAT_PARAMS, 5), generator=g, dtype=F64)
+
+    def images():  # ink, (ink, J) and compact (J, pixels)
+        ink_j, jac = rasterize_jacobian(splats, tangents, k, canvas, cfg)
+        _, jac_c, pixels = rasterize_jacobian(splats, tangents, k, canvas, cfg, compact=True)
+        return rasterize(splats, canvas, cfg), ink_j, jac, jac_c, pixels
+
+    assert render._group_count(4 * 300) > 1
+    ink, ink_j, jac, jac_c, pixels_c = images()
+    monkeypatch.setattr(render, "SIZE_GROUPS", 1)
+    one_ink, _, one_jac, _, one_pixels = images()
+    for grouped in (ink, ink_j):
+        torch.testing.assert_close(grouped, one_ink, atol=1e-12, rtol=0)
+    torch.testing.assert_close(jac, one_jac, atol=1e-10, rtol=0)
+    # the compact rows: the grouped windows are smaller, so they cover fewer pixels
+    assert pixels_c.shape[1] < one_pixels.shape[1]
+    spread = torch.zeros_like(one_jac)
+    for b in range(4):
+        on = pixels_c[b] < 64 * 64
+        spread[b, pixels_c[b][on]] = jac_c[b][on]
+    torch.testing.assert_close(spread, one_jac, atol=1e-10, rtol=0)
 
 
 @pytest.mark.parametrize("cutoff", [1e-4, 1e-2])

@@ -53,8 +53,9 @@ Fast path and reference
 :func:`rasterize` evaluates each splat only on the pixels whose centres lie in
 its cut-off box: the bounding box of the ellipse where its density has fallen to
 ``cutoff`` (``q = 2 ln(a / cutoff)``); results are scattered into the image.
-Windows come in :data:`SIZE_GROUPS` sizes, each fitting the largest box among a
-share of the splats sorted by box size.
+Windows come in up to :data:`SIZE_GROUPS` sizes, each fitting the largest box
+among a run of the splats sorted by box size, the runs cut where the windows'
+summed area is least.
 :func:`rasterize_dense` of ``tests/reference.py`` evaluates every splat against every
 pixel; with ``truncate=True`` it applies the same cut-off boxes and equals the
 fast path, forward and backward (gsplat keeps such a pure-torch reference).
@@ -68,6 +69,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -486,28 +488,66 @@ def _problems(problem: Tensor | None, batch: int | None, rows: int, device) -> t
     return problem, int(batch)
 
 
-#: Windows come in up to this many sizes: the marks (or splats), sorted by the side of
-#: their cut-off box, go in equal shares of at least GROUP_ROWS, each share's windows
-#: as large as its largest box, not as the batch's (a few wide marks of one stroke made
-#: every window of a 16-character batch as large as theirs). A smaller batch is one
-#: share: there a call costs its ops, not its pixels.
+#: Windows come in up to this many sizes: the marks (or splats), sorted by the longer
+#: side of their cut-off box, are cut into runs where the windows' summed area is
+#: least (:func:`_cheapest_runs`), each run's windows as large as its largest box, not
+#: as the batch's (a few wide marks of one stroke made every window of a 16-character
+#: batch as large as theirs). A batch of under 2 GROUP_ROWS rows is one run: there a
+#: call costs its ops, not its pixels.
 SIZE_GROUPS = 4
-GROUP_ROWS = 512
+GROUP_ROWS = 256
 
 
 def _group_count(rows: int) -> int:
     return max(1, min(SIZE_GROUPS, rows // GROUP_ROWS))
 
 
+def _cheapest_runs(counts: list[int], runs: int) -> list[int]:
+    """The largest side of each of at most ``runs`` consecutive runs of rows sorted by
+    window side whose windows' summed area is least, ``counts[s]`` rows having side s
+    and a run's windows all as large as its largest (rows x side^2): an exact dynamic
+    programme over the distinct sides (a few dozen)."""
+    count = np.asarray(counts, dtype=np.float64)
+    side = np.flatnonzero(count)
+    total = np.cumsum(count[side])  # rows up to and including each distinct side
+    before = total - count[side]
+    d = len(side)
+    first, last = np.arange(d)[:, None], np.arange(d)[None, :]
+    # area[i, j]: one run of the sides i..j, all at side j's window
+    area = np.where(first <= last, (total[None] - before[:, None]) * side[None] ** 2.0, np.inf)
+    best, starts = area[0], []  # best[j]: least area of sides 0..j in the runs so far
+    for _ in range(runs - 1):
+        # the last run starts at side i >= 1 after the best of 0..i-1, or there is no new run
+        split = np.concatenate(([np.inf], best[:-1]))[:, None] + area
+        split[0] = best
+        starts.append(split.argmin(0))
+        best = split.min(0)
+    ends, j = [d - 1], d - 1
+    for start in reversed(starts):
+        if start[j] > 0:
+            j = int(start[j]) - 1
+            ends.append(j)
+    return [int(side[e]) for e in reversed(ends)]
+
+
 def _size_groups(
     first: Tensor, last: Tensor, canvas: Canvas
 ) -> list[tuple[Tensor, tuple[int, int]]]:
     """Rows grouped by window size: inclusive pixel ranges (N, 2) -> each group's rows
-    and its window (columns, rows), the sizes of all groups read from the data at once."""
-    sizes = _span_sizes(first, last, canvas)  # (N, 2)
-    groups = sizes.amax(-1).argsort().chunk(_group_count(first.shape[0]))
-    spans = torch.stack([sizes[rows].amax(0) for rows in groups]).tolist()
-    return [(rows, (sx, sy)) for rows, (sx, sy) in zip(groups, spans, strict=True)]
+    and its window (columns, rows), read from the data at once: per side, how many
+    rows and their widest columns and rows."""
+    sizes = _span_sizes(first, last, canvas)  # (N, 2), each at most canvas.pixels
+    side = sizes.amax(-1)
+    per_side = sizes.new_zeros(3, canvas.pixels + 1)
+    per_side[0] = torch.bincount(side, minlength=canvas.pixels + 1)
+    per_side[1:].scatter_reduce_(1, side.expand(2, -1), sizes.mT, "amax")
+    count, columns, rows = per_side.tolist()
+    shares, spans, start = [], [], 0
+    for end in _cheapest_runs(count, _group_count(first.shape[0])):
+        shares.append(sum(count[start : end + 1]))
+        spans.append((max(columns[start : end + 1]), max(rows[start : end + 1])))
+        start = end + 1
+    return list(zip(side.argsort().split(shares), spans, strict=True))
 
 
 def window_density(splats: Splats, windows: SplatWindows, canvas: Canvas) -> Tensor:
