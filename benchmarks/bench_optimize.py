@@ -11,7 +11,9 @@ renderer, float32). Three solvers minimise the same eq. (17):
     fast chain-rule Jacobian, box bounds z in [0, z_max], ``AppConfig().solver``,
     a problem stopped above a lower order of its stroke restarted once from that
     order's solution (``optimize.restart_from_lower``; what ``optimize_character``
-    does);
+    does); timed ``--repeats`` times, before and between the baselines, at the
+    median, so that a slow minute of a noisy machine weighs on (a) as little as on
+    the baselines' minutes-long runs;
 (b) the paper's way: GTSAM's LevenbergMarquardtOptimizer, one CustomFactor per
     (stroke, order) solved one after another, central-difference Jacobian,
     initial lambda 1e3 and lambda * I damping (the authors' code);
@@ -48,7 +50,8 @@ in one batch against one ``optimize_character`` run per character (same
 config, no TensorBoard), and the process's peak resident set.
 
     python benchmarks/bench_optimize.py [--device cpu|cuda] [--problems N]
-        [--skip-gtsam] [--skip-scipy] [--skip-throughput] [--chars 16] [--out FILE]
+        [--skip-gtsam] [--skip-scipy] [--skip-throughput] [--chars 16] [--repeats 3]
+        [--out FILE]
 
 Cost convention everywhere: 0.5 * ||r||^2 per problem, summed over problems.
 """
@@ -272,6 +275,25 @@ def solve_batch(ps: ProblemSet, n: int, cfg: lm.LMConfig, log=None) -> SolverRun
     )
 
 
+def median_run(batches: Sequence[SolverRun]) -> SolverRun:
+    """(a) timed several times (the same solve): the first run's solutions, the median
+    wall and CPU s, the load at the start of the first and the end of the last."""
+    return replace(
+        batches[0],
+        seconds=float(np.median([b.seconds for b in batches])),
+        cpu_seconds=float(np.median([b.cpu_seconds for b in batches])),
+        load=(batches[0].load[0], batches[-1].load[1]),
+    )
+
+
+def same_solutions(batches: Sequence[SolverRun]) -> bool:
+    """Whether every timing of (a) returned the first one's solutions, bit for bit."""
+    first = batches[0].us
+    return all(
+        all(np.array_equal(u, v) for u, v in zip(b.us, first, strict=True)) for b in batches[1:]
+    )
+
+
 def solve_sequential(
     name: str,
     problems: Sequence[RowProblem],
@@ -479,6 +501,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--skip-scipy", action="store_true")
     parser.add_argument("--skip-throughput", action="store_true")
     parser.add_argument("--chars", type=int, default=16, help="embedded characters (throughput)")
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="times (a) is solved: once before the baselines, then after each of them "
+        "(the rest back to back); its wall and CPU s are the median",
+    )
     parser.add_argument("--out", default=None, help="also write the tables to this file")
     args = parser.parse_args(argv)
 
@@ -516,8 +545,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     stroke = ps.stroke[:n].cpu().numpy()
     start = score(scorers, [rp.x0 for rp in scorers], h * w)
 
-    runs = [solve_batch(ps, n, cfg, log)]
-    log(f"(a) {runs[0].seconds:.1f} s")
+    if args.repeats < 1:
+        parser.error(f"--repeats {args.repeats}: use 1 or more")
+    batches = [solve_batch(ps, n, cfg, log)]  # (a), timed again after each baseline
+    log(f"(a) {batches[-1].seconds:.1f} s")
+    runs = [batches[0]]
     targets = [None]  # per run, the bar of (a) against it
     if not args.skip_gtsam:
         runs.append(
@@ -526,6 +558,9 @@ def main(argv: Sequence[str] | None = None) -> None:
             )
         )
         targets.append(TARGET_GTSAM)
+        if len(batches) < args.repeats:
+            batches.append(solve_batch(ps, n, cfg, log))
+            log(f"(a) {batches[-1].seconds:.1f} s")
     if not args.skip_scipy:
         if args.scipy_dtype == su.opt.dtype:
             problems = scorers
@@ -541,6 +576,10 @@ def main(argv: Sequence[str] | None = None) -> None:
             )
         )
         targets.append(TARGET_SCIPY)
+    while len(batches) < args.repeats:
+        batches.append(solve_batch(ps, n, cfg, log))
+        log(f"(a) {batches[-1].seconds:.1f} s")
+    runs[0] = median_run(batches)
     scores = [score(scorers, run.us, h * w) for run in runs]
     out += comparison_table(runs, scores, start, stroke)
     out += [
@@ -553,7 +592,20 @@ def main(argv: Sequence[str] | None = None) -> None:
         "CPU s: this process's CPU time over the solve (all threads), less sensitive than wall "
         "time to other work on the machine; load 1-min: load average at the start and end.",
     ]
-    out.append("")
+    out += [
+        "",
+        f"(a) solved {len(batches)} times (the first before the baselines, one after each "
+        "of them, the rest back to back): wall s "
+        + ", ".join(f"{b.seconds:.2f}" for b in batches)
+        + "; CPU s "
+        + ", ".join(f"{b.cpu_seconds:.2f}" for b in batches)
+        + "; the table and the ratios give the median of each"
+        + (
+            "; the same solutions each time."
+            if same_solutions(batches)
+            else "; NOT the same solutions each time (the table scores the first)."
+        ),
+    ]
     for run, sc, times in zip(runs[1:], scores[1:], targets[1:], strict=True):
         out.append(target_line((runs[0], scores[0]), (run, sc), times))
     if not args.skip_throughput:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -118,3 +119,19 @@ def test_solvers_on_one_problem_decrease_the_cost(bench, problems):
     line = bench.target_line((batch, scores[0]), (gtsam, scores[1]), bench.TARGET_GTSAM)
     assert f"speed ratio {gtsam.seconds / batch.seconds:.1f}x" in line
     assert line.startswith(f"Target (a) >= 100x faster than {gtsam.name} at equal")
+
+
+def test_a_timed_again_gives_the_median_and_says_whether_it_solved_the_same(bench, problems):
+    _, ps = problems
+    cfg = LMConfig(max_iters=3)
+    runs = [bench.solve_batch(ps, 2, cfg) for _ in range(3)]
+    assert bench.same_solutions(runs)  # the solve is deterministic
+    timed = [
+        replace(run, seconds=s, cpu_seconds=c, load=(i, i + 0.5))
+        for i, (run, s, c) in enumerate(zip(runs, (5.0, 1.0, 3.0), (2.0, 6.0, 4.0), strict=True))
+    ]
+    median = bench.median_run(timed)
+    assert (median.seconds, median.cpu_seconds, median.load) == (3.0, 4.0, (0, 2.5))
+    assert median.us is runs[0].us
+    other = replace(runs[2], us=[u + 1.0 for u in runs[2].us])
+    assert not bench.same_solutions([runs[0], runs[1], other])
