@@ -47,11 +47,13 @@ as the others, by the float32 residual.
 
 Throughput: ``optimize_characters`` on the first ``--chars`` embedded characters
 in one batch against one ``optimize_character`` run per character (same
-config, no TensorBoard), and the process's peak resident set.
+config, no TensorBoard), the two alternated ``--throughput-repeats`` times and
+compared at their medians, then the batch padded to its widest once; and the
+process's peak resident set.
 
     python benchmarks/bench_optimize.py [--device cpu|cuda] [--problems N]
         [--skip-gtsam] [--skip-scipy] [--skip-throughput] [--chars 16] [--repeats 3]
-        [--out FILE]
+        [--throughput-repeats 2] [--out FILE]
 
 Cost convention everywhere: 0.5 * ||r||^2 per problem, summed over problems.
 """
@@ -409,8 +411,10 @@ def target_line(a: tuple[SolverRun, Scores], b: tuple[SolverRun, Scores], times:
     )
 
 
-def throughput(chars: Sequence[str], cfg: AppConfig, log=None) -> list[str]:
-    """optimize_characters in one batch against one optimize_character run per character."""
+def throughput(chars: Sequence[str], cfg: AppConfig, log=None, repeats: int = 1) -> list[str]:
+    """optimize_characters in one batch against one optimize_character run per character,
+    the two alternated ``repeats`` times (the ratio: of their medians), and once the
+    batch padded to its widest."""
     su = setup(cfg)
     loaded = [load_character(c, source=cfg.data.source) for c in chars]
     n_strokes = sum(len(ch) for ch in loaded)
@@ -421,24 +425,13 @@ def throughput(chars: Sequence[str], cfg: AppConfig, log=None) -> list[str]:
     j_gib = n_prob * (h * w + n1) * 3 * n1 * torch.finfo(getattr(torch, su.opt.dtype)).bits
     j_gib /= 8 * 2**30
     rss_before = peak_rss_mib() / 1024
-    load = [os.getloadavg()[0]]
 
-    def timed(run):  # -> (what run() returns, wall s, CPU s); notes the load after it
+    def timed(run):  # -> (what run() returns, wall s, CPU s, (load before, after))
+        load = os.getloadavg()[0]
         cpu, t0 = time.process_time(), time.perf_counter()
         out = run()
         wall, cpu = time.perf_counter() - t0, time.process_time() - cpu
-        load.append(os.getloadavg()[0])
-        return out, wall, cpu
-
-    batch, t_batch, cpu_batch = timed(lambda: optimize_characters(list(chars), cfg))
-    rss_batch = peak_rss_mib() / 1024
-    if log is not None:
-        log(f"[throughput] batch of {len(chars)} characters: {t_batch:.1f} s")
-    # the same batch padded to its widest problem (optimize.batch_by_width false)
-    padded_cfg = replace(cfg, optimize=replace(cfg.optimize, batch_by_width=False))
-    padded, t_padded, cpu_padded = timed(lambda: optimize_characters(list(chars), padded_cfg))
-    if log is not None:
-        log(f"[throughput] one batch padded to its widest: {t_padded:.1f} s")
+        return out, wall, cpu, (load, os.getloadavg()[0])
 
     def one_by_one() -> list:
         singles, t0 = [], time.perf_counter()
@@ -452,32 +445,58 @@ def throughput(chars: Sequence[str], cfg: AppConfig, log=None) -> list[str]:
                 )
         return singles
 
-    singles, t_single, cpu_single = timed(one_by_one)
+    batches, singles = [], []
+    for r in range(repeats):
+        batches.append(timed(lambda: optimize_characters(list(chars), cfg)))
+        if r == 0:
+            rss_batch = peak_rss_mib() / 1024
+        if log is not None:
+            log(f"[throughput] batch of {len(chars)} characters: {batches[-1][1]:.1f} s")
+        singles.append(timed(one_by_one))
+    # the same batch padded to its widest problem (optimize.batch_by_width false)
+    padded_cfg = replace(cfg, optimize=replace(cfg.optimize, batch_by_width=False))
+    padded = timed(lambda: optimize_characters(list(chars), padded_cfg))
+    if log is not None:
+        log(f"[throughput] one batch padded to its widest: {padded[1]:.1f} s")
 
     def err(results) -> float:
         return sum(r.metrics["pixel_error"]["optimized"] for r in results)
 
+    def row(label: str, run) -> str:
+        results, wall, cpu, (load0, load1) = run
+        return (
+            f"| {label} | {wall:.1f} | {len(chars) / wall:.3f} | {cpu:.1f} "
+            f"| {load0:.2f} → {load1:.2f} | {err(results):.3f} |"
+        )
+
+    t_batch = float(np.median([b[1] for b in batches]))
+    t_single = float(np.median([s[1] for s in singles]))
+    cpu_batch = float(np.median([b[2] for b in batches]))
+    cpu_single = float(np.median([s[2] for s in singles]))
     same = sum(
         bool(torch.equal(a.orders.cpu(), b.orders.cpu()))
-        for a, b in zip(batch, singles, strict=True)
+        for a, b in zip(batches[0][0], singles[0][0], strict=True)
     )
+    rows = []
+    for r, (b, s1) in enumerate(zip(batches, singles, strict=True), 1):
+        tag = f" (run {r} of {repeats})" if repeats > 1 else ""
+        rows += [
+            row(f"optimize_characters, batched by width{tag}", b),
+            row(f"optimize_character x {len(chars)}{tag}", s1),
+        ]
     return [
         f"Throughput: {len(chars)} embedded characters {''.join(chars)} "
-        f"({n_strokes} strokes, {n_prob} problems), same config, no TensorBoard.",
+        f"({n_strokes} strokes, {n_prob} problems), same config, no TensorBoard; the "
+        f"batch and the single runs alternated {repeats} time(s), then the padded batch.",
         "",
         "| run | wall s | characters / s | CPU s | load 1-min | pixel error sum (chosen orders) |",
         "|---|---:|---:|---:|---:|---:|",
-        f"| optimize_characters, batched by width | {t_batch:.1f} | {len(chars) / t_batch:.3f} "
-        f"| {cpu_batch:.1f} | {load[0]:.2f} → {load[1]:.2f} | {err(batch):.3f} |",
-        f"| optimize_characters, one batch padded to its widest | {t_padded:.1f} "
-        f"| {len(chars) / t_padded:.3f} | {cpu_padded:.1f} | {load[1]:.2f} → {load[2]:.2f} "
-        f"| {err(padded):.3f} |",
-        f"| optimize_character x {len(chars)} | {t_single:.1f} | {len(chars) / t_single:.3f} "
-        f"| {cpu_single:.1f} | {load[2]:.2f} → {load[3]:.2f} | {err(singles):.3f} |",
+        *rows,
+        row("optimize_characters, one batch padded to its widest", padded),
         "",
         f"Batch speed-up {t_single / t_batch:.2f}x (wall), {cpu_single / cpu_batch:.2f}x (CPU) "
-        f"against single runs; {t_padded / t_batch:.2f}x (wall) against the padded batch; "
-        f"same chosen orders for {same}/{len(chars)} characters.",
+        f"against single runs (medians of {repeats}); {padded[1] / t_batch:.2f}x (wall) "
+        f"against the padded batch; same chosen orders for {same}/{len(chars)} characters.",
         f"Memory: J of all {n_prob} problems at once is {j_gib:.2f} GiB; peak RSS "
         f"{rss_before:.2f} GiB before the batch, {rss_batch:.2f} GiB after it "
         f"({rss_batch / 24:.0%} of this machine's 24 GiB"
@@ -507,6 +526,12 @@ def main(argv: Sequence[str] | None = None) -> None:
         default=3,
         help="times (a) is solved: once before the baselines, then after each of them "
         "(the rest back to back); its wall and CPU s are the median",
+    )
+    parser.add_argument(
+        "--throughput-repeats",
+        type=int,
+        default=2,
+        help="times the 16-character batch and the single runs are alternated",
     )
     parser.add_argument("--out", default=None, help="also write the tables to this file")
     args = parser.parse_args(argv)
@@ -545,8 +570,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     stroke = ps.stroke[:n].cpu().numpy()
     start = score(scorers, [rp.x0 for rp in scorers], h * w)
 
-    if args.repeats < 1:
-        parser.error(f"--repeats {args.repeats}: use 1 or more")
+    if args.repeats < 1 or args.throughput_repeats < 1:
+        parser.error("--repeats and --throughput-repeats: use 1 or more")
     batches = [solve_batch(ps, n, cfg, log)]  # (a), timed again after each baseline
     log(f"(a) {batches[-1].seconds:.1f} s")
     runs = [batches[0]]
@@ -610,7 +635,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         out.append(target_line((runs[0], scores[0]), (run, sc), times))
     if not args.skip_throughput:
         chars = embedded_characters()[: args.chars]
-        out += [""] + throughput(chars, app, log)
+        out += [""] + throughput(chars, app, log, args.throughput_repeats)
     out += ["", f"Load average {load_average()} at the end (start {load_start})."]
     text = "\n".join(out) + "\n"
     print(text, end="")

@@ -135,3 +135,18 @@ def test_a_timed_again_gives_the_median_and_says_whether_it_solved_the_same(benc
     assert median.us is runs[0].us
     other = replace(runs[2], us=[u + 1.0 for u in runs[2].us])
     assert not bench.same_solutions([runs[0], runs[1], other])
+
+
+def test_throughput_alternates_the_batch_and_the_single_runs(bench):
+    lines = bench.throughput("二三", _app(), repeats=2)
+    table = [line for line in lines if line.startswith("| optimize_")]
+    assert [line.split(" | ")[0] for line in table] == [
+        "| optimize_characters, batched by width (run 1 of 2)",
+        "| optimize_character x 2 (run 1 of 2)",
+        "| optimize_characters, batched by width (run 2 of 2)",
+        "| optimize_character x 2 (run 2 of 2)",
+        "| optimize_characters, one batch padded to its widest",
+    ]
+    assert all(float(line.split(" | ")[1]) > 0 for line in table)
+    speed_up = next(x for x in lines if x.startswith("Batch speed-up"))
+    assert "against single runs (medians of 2)" in speed_up
