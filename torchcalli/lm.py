@@ -305,6 +305,11 @@ def _project(x: Tensor, lo: Tensor, hi: Tensor, active: Tensor, keep: Tensor) ->
     return torch.where(active, torch.maximum(torch.minimum(x, hi), lo), keep)
 
 
+def _cost(r: Tensor) -> Tensor:
+    """(b,) 0.5 |r|^2 of residuals (b, R), the module's cost convention."""
+    return 0.5 * (r * r).sum(-1)
+
+
 def _check_outputs(r: Tensor, jac: Tensor | None, b: int, p: int) -> None:
     """Checks the first residual (and Jacobian) returned by the caller's functions."""
     if not isinstance(r, Tensor) or r.dim() != 2 or r.shape[0] != b:
@@ -357,7 +362,7 @@ def _linearise(
     state.grad[rows] = torch.bmm(jac.mT, r[..., None])[..., 0] * act
     state.stale[rows] = False
     if first:
-        cost = 0.5 * (r * r).sum(-1)
+        cost = _cost(r)
         state.cost[rows] = cost
         bad = ~torch.isfinite(cost)
         state.cost[rows[bad]] = float("inf")
@@ -513,7 +518,7 @@ def _restart(
     x_new = _project(x_new, lo[rows], hi[rows], act[rows], x_old)
     with torch.no_grad():
         r = residual(x_new, rows).detach().to(x_old.dtype)
-    cost = 0.5 * (r * r).sum(-1)
+    cost = _cost(r)
     better = (torch.isfinite(cost) & (cost < state.cost[rows])).nonzero()[:, 0]
     if better.numel() == 0:
         return
@@ -556,7 +561,7 @@ def _iterate(
     if check:
         _check_outputs(r, None, rows.numel(), x.shape[1])
     r = r.detach().to(x.dtype)
-    trial_cost = 0.5 * (r * r).sum(-1)
+    trial_cost = _cost(r)
     ok = step_ok & torch.isfinite(trial_cost) & (trial_cost < cost)
 
     # gain ratio rho = actual / predicted decrease of the quadratic model, for

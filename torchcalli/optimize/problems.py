@@ -182,9 +182,10 @@ def raised_restart(prob: Problems) -> Callable:
     A polynomial of order n is one of every higher order, so the raised nodes draw
     the same dense trajectory (least squares on the samples, exact up to rounding):
     only the z and tether terms differ, and the solver takes the start only where its
-    cost is lower. On 思, 14 of the 45 problems restart (the fifth stroke's order 7
-    had stopped at 4.96, its order 5 at 1.86) and the summed cost falls from 201.6
-    to 184.1 (``benchmarks/bench_optimize.py``).
+    cost is lower. On 思, 9 of the 45 problems restart and the summed cost falls
+    from 198.5 to 188.3 (``benchmarks/bench_optimize.py``'s problems; when this was
+    written, with other window groups, 14 and 201.6 to 184.1: the fifth stroke's
+    order 7 had stopped at 4.96, its order 5 at 1.86).
     """
     ids: dict[tuple[float, ...], int] = {}
     cut = torch.tensor([ids.setdefault(b, len(ids)) for b in prob.breaks], device=prob.x0.device)
