@@ -226,7 +226,9 @@ def _sync(device: torch.device) -> None:
 
 
 def solve_batch(ps: ProblemSet, n: int, cfg: lm.LMConfig, log=None) -> SolverRun:
-    """(a): the first ``n`` problems of ``ps`` in one ``lm.solve`` with the fast Jacobian."""
+    """(a): the first ``n`` problems of ``ps`` in one ``lm.solve`` with the fast Jacobian,
+    with the restarts from a lower order only when ``n`` is all of them (the hook's rows
+    are those of ``ps``)."""
     device = ps.x0.device
     calls = {"r": torch.zeros(n, dtype=torch.long), "J": torch.zeros(n, dtype=torch.long)}
 
@@ -259,7 +261,7 @@ def solve_batch(ps: ProblemSet, n: int, cfg: lm.LMConfig, log=None) -> SolverRun
         active=ps.active[:n],
         cfg=cfg,
         callback=progress,
-        restart=ps.restart,
+        restart=ps.restart if n == len(ps.x0) else None,  # its rows are all of ps
     )
     _sync(device)
     seconds = time.perf_counter() - start
@@ -512,7 +514,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
     parser.add_argument("--char", default="思")
     parser.add_argument(
-        "--problems", type=int, default=0, help="first N problems for (b), (c) and (a)"
+        "--problems",
+        type=int,
+        default=0,
+        help="first N problems for (b), (c) and (a); (a) restarts only with all of them",
     )
     parser.add_argument("--fd-step", type=float, default=1e-2, help="GTSAM's central step, mm")
     parser.add_argument("--scipy-dtype", default="float64", choices=["float32", "float64"])
@@ -572,8 +577,13 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     if args.repeats < 1 or args.throughput_repeats < 1:
         parser.error("--repeats and --throughput-repeats: use 1 or more")
-    batches = [solve_batch(ps, n, cfg, log)]  # (a), timed again after each baseline
-    log(f"(a) {batches[-1].seconds:.1f} s")
+    batches = []  # (a), timed again after each baseline
+
+    def time_a() -> None:
+        batches.append(solve_batch(ps, n, cfg, log))
+        log(f"(a) {batches[-1].seconds:.1f} s")
+
+    time_a()
     runs = [batches[0]]
     targets = [None]  # per run, the bar of (a) against it
     if not args.skip_gtsam:
@@ -584,8 +594,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         )
         targets.append(TARGET_GTSAM)
         if len(batches) < args.repeats:
-            batches.append(solve_batch(ps, n, cfg, log))
-            log(f"(a) {batches[-1].seconds:.1f} s")
+            time_a()
     if not args.skip_scipy:
         if args.scipy_dtype == su.opt.dtype:
             problems = scorers
@@ -602,8 +611,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         )
         targets.append(TARGET_SCIPY)
     while len(batches) < args.repeats:
-        batches.append(solve_batch(ps, n, cfg, log))
-        log(f"(a) {batches[-1].seconds:.1f} s")
+        time_a()
     runs[0] = median_run(batches)
     scores = [score(scorers, run.us, h * w) for run in runs]
     out += comparison_table(runs, scores, start, stroke)

@@ -150,3 +150,10 @@ def test_throughput_alternates_the_batch_and_the_single_runs(bench):
     assert all(float(line.split(" | ")[1]) > 0 for line in table)
     speed_up = next(x for x in lines if x.startswith("Batch speed-up"))
     assert "against single runs (medians of 2)" in speed_up
+
+
+def test_a_on_the_first_problems_only(bench, problems):
+    # a loose cost tolerance stops problems early, so the restart hook is offered some
+    _, ps = problems
+    run = bench.solve_batch(ps, 2, LMConfig(max_iters=10, cost_tol=0.5))
+    assert len(run.us) == 2 and (run.iterations < 10).any()
