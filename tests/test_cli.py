@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import shutil
@@ -12,7 +13,7 @@ import pytest
 
 from tests.conftest import REPO
 from torchcalli.chars import EMBEDDED_DIR
-from torchcalli.cli import quote_overrides
+from torchcalli.cli import quote_overrides, run_hydra
 
 
 @pytest.mark.parametrize(
@@ -157,3 +158,14 @@ def test_optimize_loads_no_module_it_does_not_use(tmp_path):
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "run" / "metrics.json").is_file()  # it did optimise
     assert done.stdout.splitlines()[-1] == "LOADED", done.stdout
+
+
+def test_run_hydra_freezes_what_was_imported(monkeypatch):
+    """The job starts with torch's objects out of the garbage collector's walks."""
+    monkeypatch.setenv("HYDRA_FULL_ERROR", "0")  # run_hydra sets it
+    frozen = []
+    try:
+        run_hydra(lambda: frozen.append(gc.get_freeze_count()))
+    finally:
+        gc.unfreeze()
+    assert frozen and frozen[0] > 50_000, frozen  # torch alone leaves ~200k objects

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import gc
 import os
 import re
 import sys
@@ -219,11 +220,17 @@ def run_hydra(main: Callable[[], object]) -> None:
     directory it cannot make) on several lines and exits with code 1. Here Hydra
     raises them (``HYDRA_FULL_ERROR``) and each becomes one line. Other exceptions
     are not user errors and keep their traceback.
+
+    The objects alive by now, most of them the ~200k of the imported modules
+    (torch's), are frozen out of the garbage collector (:func:`gc.freeze`): its
+    full collections during the job and the one at exit no longer walk them,
+    which saved about 1 s of ``optimize.py char=思`` on a 2-core CPU.
     """
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
     os.environ["HYDRA_FULL_ERROR"] = "1"
+    gc.freeze()
     try:
         main()
     except (HydraException, OmegaConfBaseException, OSError) as exc:
