@@ -540,6 +540,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     )
     parser.add_argument("--out", default=None, help="also write the tables to this file")
     args = parser.parse_args(argv)
+    if args.repeats < 1 or args.throughput_repeats < 1:
+        parser.error("--repeats and --throughput-repeats: use 1 or more")
 
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
@@ -575,8 +577,6 @@ def main(argv: Sequence[str] | None = None) -> None:
     stroke = ps.stroke[:n].cpu().numpy()
     start = score(scorers, [rp.x0 for rp in scorers], h * w)
 
-    if args.repeats < 1 or args.throughput_repeats < 1:
-        parser.error("--repeats and --throughput-repeats: use 1 or more")
     batches = []  # (a), timed again after each baseline
 
     def time_a() -> None:

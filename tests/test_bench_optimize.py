@@ -157,3 +157,15 @@ def test_a_on_the_first_problems_only(bench, problems):
     _, ps = problems
     run = bench.solve_batch(ps, 2, LMConfig(max_iters=10, cost_tol=0.5))
     assert len(run.us) == 2 and (run.iterations < 10).any()
+
+
+@pytest.mark.parametrize("flag", ["--repeats", "--throughput-repeats"])
+def test_a_bad_repeat_count_fails_before_any_work(bench, monkeypatch, capsys, flag):
+    def no_work(*args, **kwargs):
+        raise AssertionError("the character was loaded before the arguments were checked")
+
+    monkeypatch.setattr(bench, "load_character", no_work)
+    with pytest.raises(SystemExit) as exc:
+        bench.main([flag, "0"])
+    assert exc.value.code == 2
+    assert "--repeats and --throughput-repeats: use 1 or more" in capsys.readouterr().err
