@@ -467,7 +467,7 @@ def throughput(chars: Sequence[str], cfg: AppConfig, log=None, repeats: int = 1)
     def row(label: str, run) -> str:
         results, wall, cpu, (load0, load1) = run
         return (
-            f"| {label} | {wall:.1f} | {len(chars) / wall:.3f} | {cpu:.1f} "
+            f"| {label} | {wall:.2f} | {len(chars) / wall:.3f} | {cpu:.2f} "
             f"| {load0:.2f} → {load1:.2f} | {err(results):.3f} |"
         )
 
