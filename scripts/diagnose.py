@@ -51,6 +51,11 @@ from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 
 from torchcalli.errors import TorchcalliError
+from torchcalli.io import check_output_dir
+from torchcalli.sim2real.report import DIAGNOSIS
+
+#: The output kind of the second form's folder: a recovered run and its diagnosis.
+RECOVERED = "diagnose"
 
 ConfigStore.instance().store(name="diagnose_job", node=DiagnoseJobConfig)
 
@@ -70,34 +75,40 @@ def main(cfg: DictConfig) -> None:
 
     settings = DiagnoseConfig(**OmegaConf.to_container(cfg.diagnose, resolve=True))
     settings.check()
-    observed = load_scan(_path(cfg.observed, "observed"))
     if cfg.run_dir and (cfg.char or cfg.simulated):
         raise TorchcalliError("give either run_dir=DIR or char=... simulated=SIM, not both")
+    if not cfg.run_dir and not cfg.char:
+        raise TorchcalliError("give run_dir=DIR, or char=... simulated=SIM for a real scan")
+    scan = _path(cfg.observed, "observed")
+    key = "out_dir" if cfg.out_dir else "the default out_dir"
+    if cfg.run_dir:  # DIR/diagnosis, or out_dir: a diagnosis folder
+        run_dir = _path(cfg.run_dir, "run_dir")
+        out = Path(to_absolute_path(cfg.out_dir)) if cfg.out_dir else run_dir / "diagnosis"
+        check_output_dir(out, DIAGNOSIS, key)
+    else:  # out_dir: the recovered run with its diagnosis
+        from torchcalli.chars import load_character
+
+        character = load_character(str(cfg.char))
+        default = Path("outputs") / "diagnose" / f"{character.char}-{scan.stem}"
+        out = Path(to_absolute_path(cfg.out_dir or str(default)))
+        check_output_dir(out, RECOVERED, key)
+    observed = load_scan(scan)
     if cfg.run_dir:
         from torchcalli.pipeline import load_run
 
-        run_dir = _path(cfg.run_dir, "run_dir")
         result, app = load_run(run_dir)
-        out = Path(to_absolute_path(cfg.out_dir)) if cfg.out_dir else run_dir / "diagnosis"
         recovered = None
     else:
-        from torchcalli.chars import load_character
         from torchcalli.config import AppConfig
         from torchcalli.sim2real.run import recover_trajectory
 
-        if not cfg.char:
-            raise TorchcalliError("give run_dir=DIR, or char=... simulated=SIM for a real scan")
         simulated = load_scan(_path(cfg.simulated, "simulated"))
-        character = load_character(str(cfg.char))
         app = AppConfig(char=character.char, tensorboard=False)
-        scan = _path(cfg.observed, "observed")
-        default = Path("outputs") / "diagnose" / f"{character.char}-{scan.stem}"
-        out = Path(to_absolute_path(cfg.out_dir or str(default)))
         result, reg = recover_trajectory(character, simulated, app)
         recovered = (character, reg)
     diagnosis = diagnose(result, app, observed, settings)
     if recovered is None:
-        write_diagnosis(out, diagnosis, tensorboard=bool(cfg.tensorboard))
+        write_diagnosis(out, diagnosis, tensorboard=bool(cfg.tensorboard), key=key)
         where = out
     else:
         from torchcalli.io import atomic_dir
@@ -113,7 +124,7 @@ def main(cfg: DictConfig) -> None:
             write_metrics(tmp, result.metrics)
             write_diagnosis(tmp / "diagnosis", diagnosis, tensorboard=bool(cfg.tensorboard))
 
-        atomic_dir(out, fill)
+        atomic_dir(out, fill, RECOVERED, key)
         where = out / "diagnosis"
     v = diagnosis.report["verdict"]
     g = diagnosis.report["gap"]

@@ -17,6 +17,26 @@ CONF = Path(__file__).resolve().parents[1] / "conf"
 # before Hydra parses: char=思 -> char='思'; brush=foo and unknown keys (+foo=1) refused
 prepare_argv(conf_dir=CONF, schema=AppConfig)
 
+
+def _check_given_run_dir() -> None:
+    """``hydra.run.dir=DIR`` checked before Hydra writes its files into DIR."""
+    import sys
+
+    from torchcalli.errors import TorchcalliError
+    from torchcalli.io import check_run_dir
+
+    for arg in sys.argv[1:]:
+        key, _, value = arg.lstrip("+").partition("=")
+        if key == "hydra.run.dir" and value and "${" not in value:
+            try:
+                check_run_dir(value.strip("'\""))
+            except TorchcalliError as exc:
+                print(f"error: {exc}", file=sys.stderr)
+                sys.exit(2)
+
+
+_check_given_run_dir()
+
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig

@@ -48,6 +48,9 @@ from torchcalli.errors import TorchcalliError
 register_configs()
 ConfigStore.instance().store(name="twin_job", node=TwinJobConfig)
 
+#: The output kind of ``DIR/twin/<preset>/`` (its marker).
+TWIN = "twin"
+
 
 def write_outputs(out: Path, scan) -> None:
     """observed.png, captures/NN.png and truth.json into the folder ``out``."""
@@ -68,7 +71,7 @@ def write_outputs(out: Path, scan) -> None:
 @hydra.main(version_base="1.3", config_path="../conf", config_name="twin_job")
 @user_errors
 def main(cfg: DictConfig) -> None:
-    from torchcalli.io import atomic_dir
+    from torchcalli.io import atomic_dir, check_name, check_output_dir
     from torchcalli.pipeline import load_run
     from torchcalli.robot.export import load_joint_trajectory
     from torchcalli.robot.urdf import load_robot
@@ -78,6 +81,8 @@ def main(cfg: DictConfig) -> None:
         raise TorchcalliError("run_dir is missing: python scripts/write_twin.py run_dir=DIR")
     run_dir = Path(to_absolute_path(str(cfg.run_dir)))
     twin = as_twin_config(cfg.twin)
+    out = run_dir / "twin" / check_name(twin.name, "twin.name")
+    check_output_dir(out, TWIN, "the twin's output folder")
     result, app = load_run(run_dir)
     plan = None
     program = run_dir / "robot" / "program.npz"
@@ -85,9 +90,8 @@ def main(cfg: DictConfig) -> None:
         model = load_robot(app.robot)
         plan = (model, load_joint_trajectory(program, model.joint_names))
     scan = write_twin(result, twin, app, plan, seed=int(cfg.seed))
-    out = run_dir / "twin" / twin.name
     try:
-        atomic_dir(out, lambda tmp: write_outputs(tmp, scan))
+        atomic_dir(out, lambda tmp: write_outputs(tmp, scan), TWIN)
     except OSError as exc:
         raise TorchcalliError(f"cannot write {out}: {exc.strerror or exc}") from None
     on = ", ".join(twin.enabled) or "none"

@@ -103,7 +103,7 @@ def test_mistyped_key_fails_at_once(tmp_path):
     [
         ("canvas.pixels=many", "canvas.pixels=many: Value 'many' of type 'str' could not be"),
         ("optimize.samples=[1", "cannot parse the overrides: no viable alternative"),
-        ("hydra.run.dir={file}", "File exists: "),
+        ("hydra.run.dir={file}", "is a file, not a folder"),
     ],
 )
 def test_hydra_errors_exit_2_with_one_line(tmp_path, arg, needle):

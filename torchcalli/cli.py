@@ -193,7 +193,7 @@ def user_errors(fn: Callable[..., T]) -> Callable[..., T]:
             print(f"error: {exc}", file=sys.stderr)
             sys.exit(2)
         except KeyboardInterrupt as exc:
-            print(f"error: {exc or 'interrupted (Ctrl-C)'}", file=sys.stderr)
+            print(f"error: {str(exc) or 'interrupted (Ctrl-C)'}", file=sys.stderr)
             sys.exit(130)
 
     return wrapper

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -58,18 +59,142 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     return atomic_write(path, lambda p: p.write_bytes(data))
 
 
-def atomic_dir(path: str | os.PathLike, fill: Callable[[Path], None]) -> Path:
-    """Write a whole folder: ``fill`` fills a temporary sibling, which then replaces ``path``.
+#: The file that marks a folder as a torchcalli output; it holds the kind of output
+#: (``run``, ``diagnosis``, ``diagnose``, ``twin``): a tool replaces only its own kind.
+OUTPUT_MARKER = ".torchcalli-output"
 
-    On any error the temporary folder is removed and ``path`` is left as it was.
+#: A name from the settings (``twin.name``): a folder name, never a path.
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
+
+
+def check_name(value: object, key: str) -> str:
+    """``value`` as a plain folder name (letters, digits, ``_ . -``), else a one-line error."""
+    text = str(value) if value is not None else ""
+    if not _NAME.match(text) or set(text) <= {"."}:
+        raise TorchcalliError(
+            f"{key}={text!r} is not a plain name: use letters, digits, '_', '.' and '-', "
+            "no '/' and not '..'"
+        )
+    return text
+
+
+def output_kind(path: str | os.PathLike) -> str | None:
+    """The kind of torchcalli output a folder holds (its marker), or None."""
+    marker = Path(path) / OUTPUT_MARKER
+    try:
+        return marker.read_text(encoding="utf-8").strip() if marker.is_file() else None
+    except OSError:
+        return None
+
+
+def check_output_dir(
+    path: str | os.PathLike, kind: str, key: str | None = None, ours: bool = False
+) -> Path:
+    """Refuse ``path`` as the output folder of ``kind`` unless nothing of the user's is lost.
+
+    Allowed: a new folder (under folders only), an empty one, one marked as an
+    earlier output of the same ``kind``, or one the caller knows as its own
+    (``ours``). Refused in one line naming ``key`` (``out_dir``): a file, a folder
+    under a file, the current directory or a folder above it, and any other folder
+    with content (a run directory, a project, another tool's output).
+    """
+    path = Path(path).absolute()
+    where = f"{key}={path}" if key else str(path)
+    for parent in reversed(path.parents):
+        if parent.exists() and not parent.is_dir():
+            raise TorchcalliError(f"{where} lies under the file {parent}: choose a folder")
+    cwd = Path.cwd().resolve()
+    real = path.resolve()
+    if real == cwd or real in cwd.parents:
+        raise TorchcalliError(f"{where} is the current directory or holds it: choose a new folder")
+    if path.is_symlink() or (path.exists() and not path.is_dir()):
+        raise TorchcalliError(f"{where} is a file, not a folder: choose a new folder")
+    held = output_kind(path) if path.is_dir() else None
+    if path.is_dir() and held != kind and not ours and any(path.iterdir()):
+        what = f"a {held} output" if held else "files that are not an earlier output of this tool"
+        raise TorchcalliError(
+            f"{where} holds {what}: choose a new folder, or remove it if it can go"
+        )
+    return path
+
+
+#: What a run directory's jobs write into it (``optimize.py`` and the tools that read
+#: the run); a new run in the same folder replaces these and keeps anything else.
+RUN = "run"
+RUN_OUTPUTS = (
+    "reference.png",
+    "initial.png",
+    "optimized.png",
+    "overlay_initial.png",
+    "overlay.png",
+    "summary.png",
+    "strokes",
+    "result.pt",
+    "trajectory.json",
+    "metrics.json",
+    "tensorboard",
+    "robot",
+    "twin",
+    "diagnosis",
+)
+_HYDRA_OWN = (".hydra",)
+
+
+def _hydra_own(p: Path) -> bool:
+    return p.name in _HYDRA_OWN or p.suffix == ".log"
+
+
+def check_run_dir(path: str | os.PathLike, key: str = "hydra.run.dir") -> Path:
+    """Refuse ``path`` as a run directory unless it is new, holds only Hydra's files
+    (``.hydra/``, logs) or is an earlier run (its marker, or a ``result.pt``).
+
+    Never the current directory, a folder above it, a file or a folder under a file.
+    """
+    path = Path(path).absolute()
+    ours = path.is_dir() and (
+        (path / "result.pt").is_file()
+        or (path / INCOMPLETE).is_file()
+        or all(_hydra_own(p) for p in path.iterdir())
+    )
+    return check_output_dir(path, RUN, key, ours=ours)
+
+
+def start_run_dir(path: str | os.PathLike) -> Path:
+    """Mark ``path`` (checked by :func:`check_run_dir`) as a run directory and remove an
+    earlier run's outputs there (:data:`RUN_OUTPUTS`, e.g. its ``twin/`` scans); other
+    files stay."""
+    import shutil
+
+    path = check_run_dir(path)
+    path.mkdir(parents=True, exist_ok=True)
+    for name in RUN_OUTPUTS:
+        old = path / name
+        if old.is_dir() and not old.is_symlink():
+            shutil.rmtree(old)
+        elif old.exists() or old.is_symlink():
+            old.unlink()
+    atomic_write_text(path / OUTPUT_MARKER, RUN + "\n")
+    return path
+
+
+def atomic_dir(
+    path: str | os.PathLike, fill: Callable[[Path], None], kind: str, key: str | None = None
+) -> Path:
+    """Write a whole folder of outputs of ``kind``: ``fill`` fills a temporary sibling,
+    which then replaces ``path``.
+
+    ``path`` must pass :func:`check_output_dir` (a new or empty folder, or an earlier
+    output of the same kind); the new folder holds the marker of ``kind``. On any
+    error the temporary folder is removed and ``path`` is left as it was.
     """
     import shutil
 
-    path = Path(path)
+    path = check_output_dir(path, kind, key)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
         fill(tmp)
+        (tmp / OUTPUT_MARKER).write_text(kind + "\n", encoding="utf-8")
         os.chmod(tmp, 0o777 & ~_umask())
         old = None
         if path.exists():

@@ -17,8 +17,10 @@ from torchcalli.io import (
     atomic_write,
     atomic_write_text,
     check_complete,
+    check_run_dir,
     mark_complete,
     mark_incomplete,
+    start_run_dir,
 )
 
 __all__ = [
@@ -83,7 +85,8 @@ def discard_run_dir(out_dir: Path) -> None:
     starts; a job refused for bad input leaves no directory behind.
     """
     out_dir = Path(out_dir)
-    if not out_dir.is_dir():
+    cwd = Path.cwd().resolve()
+    if not out_dir.is_dir() or out_dir.resolve() in (cwd, *cwd.parents):
         return
     if all(p.name == ".hydra" or p.suffix == ".log" for p in out_dir.iterdir()):
         shutil.rmtree(out_dir, ignore_errors=True)
@@ -169,7 +172,8 @@ def run(cfg, out_dir: Path) -> dict:
 
     The whole configuration is checked before any work (the character, the
     canvases and, with ``robot.enabled``, the robot program of the initial
-    trajectory). From then until every output is whole, ``out_dir`` holds an
+    trajectory) and ``out_dir`` (new, Hydra's files only, or an earlier run, whose
+    outputs are then removed). From then until every output is whole, ``out_dir`` holds an
     ``INCOMPLETE`` marker with the reason; a run that fails or is interrupted
     (:class:`~torchcalli.errors.Interrupted`) keeps it, and readers refuse it.
 
@@ -184,6 +188,7 @@ def run(cfg, out_dir: Path) -> dict:
 
     out_dir = Path(out_dir)
     try:
+        check_run_dir(out_dir)
         app: AppConfig = to_app_config(cfg)
         su = setup(app)
         character = load_character(app.char, source=app.data.source)
@@ -201,6 +206,7 @@ def run(cfg, out_dir: Path) -> dict:
     from torchcalli.optimize import optimize_loaded
 
     phase = "the solve"
+    start_run_dir(out_dir)  # an earlier run's outputs here (its twin/ scans) go
     mark_incomplete(out_dir, f"the run of {app.char} has not finished")
     try:
         writer = SummaryWriter(log_dir=str(out_dir / "tensorboard")) if app.tensorboard else None

@@ -18,6 +18,9 @@ from torchcalli.sim2real.catalog import save_effects
 __all__ = ["FILES", "write_diagnosis", "markdown"]
 
 #: What a diagnosis folder holds.
+#: The output kind of a diagnosis folder (its marker).
+DIAGNOSIS = "diagnosis"
+
 FILES = (
     "diagnosis.json",
     "report.md",
@@ -126,8 +129,14 @@ def markdown(report: dict) -> str:
     return "\n".join(lines)
 
 
-def write_diagnosis(out_dir: str | Path, diagnosis, tensorboard: bool = True) -> Path:
-    """Write a :class:`~torchcalli.sim2real.run.Diagnosis` into ``out_dir`` (whole or not)."""
+def write_diagnosis(
+    out_dir: str | Path, diagnosis, tensorboard: bool = True, key: str | None = None
+) -> Path:
+    """Write a :class:`~torchcalli.sim2real.run.Diagnosis` into ``out_dir`` (whole or not).
+
+    ``out_dir`` must be new, empty or an earlier diagnosis (:func:`~torchcalli.io.check_output_dir`;
+    ``key`` names it in the error).
+    """
 
     def fill(tmp: Path) -> None:
         report = diagnosis.report
@@ -160,4 +169,4 @@ def write_diagnosis(out_dir: str | Path, diagnosis, tensorboard: bool = True) ->
             finally:
                 writer.close()
 
-    return atomic_dir(out_dir, fill)
+    return atomic_dir(out_dir, fill, DIAGNOSIS, key)
