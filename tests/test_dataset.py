@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -18,7 +19,14 @@ from tests.conftest import REPO
 from torchcalli.chars import FETCHED_NAME, embedded_characters
 from torchcalli.config import to_app_config
 from torchcalli.data import TrajectoryDataset, collate
-from torchcalli.data.build import INDEX, optimise_batch, read_index, resolve_chars
+from torchcalli.data.build import (
+    INDEX,
+    LOCK,
+    SETTINGS,
+    optimise_batch,
+    read_index,
+    resolve_chars,
+)
 from torchcalli.optimize import optimize_characters
 
 CHARS = "一二三人中"
@@ -189,3 +197,60 @@ def test_the_local_launcher_runs_a_sweep(tmp_path):
         json.loads((tmp_path / str(i) / "metrics.json").read_text())["char"] for i in (0, 1)
     )
     assert chars == ["一", "二"]
+
+
+def dead_pid() -> int:
+    """The pid of a process that has ended."""
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    return gone.pid
+
+
+@pytest.mark.parametrize("holder", ["alive", "other host"])
+def test_a_job_on_an_out_another_job_holds_is_refused(tmp_path, holder):
+    """Issue 31 case 3: two jobs on one out with other settings both ran, and the
+    settings file said the one while the shards held the other's results."""
+    out = tmp_path / "ds"
+    out.mkdir()
+    pid, host = (os.getpid(), socket.gethostname()) if holder == "alive" else (dead_pid(), "h2")
+    (out / LOCK).write_text(f"{pid} {host}\n")
+    done = job(out, "chars=二三", *ARGS, "progress=false")
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1, done.stderr
+    assert f"pid {pid} on {host}" in lines[0] and "in use" in lines[0]
+    assert sorted(p.name for p in out.iterdir()) == [LOCK]  # nothing written, lock kept
+    assert (out / LOCK).read_text() == f"{pid} {host}\n"
+
+
+def test_a_stale_lock_is_taken_over_and_released(tmp_path, whole):
+    """The lock of a job of this host that is gone is taken over; the job's lock goes
+    with it, also when the job stops on an error."""
+    out = tmp_path / "ds"
+    out.mkdir()
+    settings = json.loads((whole / SETTINGS).read_text())
+    settings["solver"]["max_iters"] = 2
+    (out / SETTINGS).write_text(json.dumps(settings))
+    (out / LOCK).write_text(f"{dead_pid()} {socket.gethostname()}\n")
+    done = job(out, f"chars={CHARS}", *ARGS, "progress=false")
+    assert done.returncode == 2 and "other settings (solver)" in done.stderr, done.stderr
+    assert "taking over the lock" in done.stdout
+    assert sorted(p.name for p in out.iterdir()) == [SETTINGS]
+
+
+def test_the_lock_goes_on_ctrl_c_and_the_folder_it_made(tmp_path):
+    from torchcalli.data.build import _locked
+
+    out = tmp_path / "new" / "ds"
+    with pytest.raises(KeyboardInterrupt), _locked(out):
+        assert (out / LOCK).read_text().split() == [str(os.getpid()), socket.gethostname()]
+        raise KeyboardInterrupt
+    assert not (tmp_path / "new").exists()
+
+
+def test_settings_with_a_key_this_job_lacks_are_refused(tmp_path, whole):
+    out = tmp_path / "ds"
+    out.mkdir()
+    settings = json.loads((whole / SETTINGS).read_text())
+    (out / SETTINGS).write_text(json.dumps({**settings, "foo": 1}))
+    done = job(out, f"chars={CHARS}", *ARGS, "progress=false")
+    assert done.returncode == 2 and "other settings (foo)" in done.stderr, done.stderr

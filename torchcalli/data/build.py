@@ -7,6 +7,9 @@ batches are done, and then the index (``index.jsonl``, one row a character) is
 rewritten with its rows. A job that is killed loses only the shards it had not
 written; run again with the same settings, it skips the written ones and redoes
 the others batch for batch, so its numbers are those of an uninterrupted run.
+While it runs the job holds ``job.lock`` in ``out`` (its pid and host): a second
+job on the same ``out`` is refused, since the two would mix their settings and
+shards.
 
 Per character a shard holds (keys ``U+XXXX/<name>``, safetensors):
 ``orders`` (S,) int64, ``nodes`` (S, 3, 9) padded CGL node values in mm,
@@ -22,6 +25,8 @@ import os
 import resource
 import socket
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -45,6 +50,7 @@ from torchcalli.io import atomic_write, atomic_write_text
 INDEX = "index.jsonl"
 SETTINGS = "settings.json"
 SHARD = "shard-{:05d}.safetensors"
+LOCK = "job.lock"
 #: The settings a resumed job must share with the run it resumes.
 _KEPT = ("canvas", "data", "optimize", "schedule", "solver", "splat", "brush", "seed")
 
@@ -240,25 +246,116 @@ def _settings(job: DatasetJobConfig, chars: list[str]) -> dict:
     }
 
 
-def _check_out(out: Path, settings: dict) -> None:
-    """Refuse an ``out`` that cannot be written, or that holds another dataset."""
+def _check_out(out: Path) -> None:
+    """Refuse an ``out`` that cannot be written."""
     if out.exists() and not out.is_dir():
         raise TorchcalliError(f"out={out} is a file: give a folder")
     parent = next(p for p in (out, *out.parents) if p.exists())
     if not os.access(parent, os.W_OK | os.X_OK):
         raise TorchcalliError(f"out={out} is not writable ({parent} is not): choose another")
+
+
+def _check_settings(out: Path, settings: dict) -> None:
+    """Refuse an ``out`` that holds a dataset made with other settings (under the lock:
+    another job may be writing them)."""
     path = out / SETTINGS
     if path.is_file():
         try:
             before = json.loads(path.read_text(encoding="utf-8"))
         except json.JSONDecodeError:
-            raise TorchcalliError(f"{path} is damaged: remove it or choose another out") from None
-        changed = sorted(k for k in settings.keys() | before.keys() if before.get(k) != settings[k])
+            before = None
+        if not isinstance(before, dict):
+            raise TorchcalliError(f"{path} is damaged: remove it or choose another out")
+        keys = settings.keys() | before.keys()
+        changed = sorted(k for k in keys if before.get(k) != settings.get(k))
         if changed:
             raise TorchcalliError(
                 f"out={out} holds a dataset made with other settings ({', '.join(changed)}): "
                 "run with the same settings to resume it, or choose another out"
             )
+
+
+@contextmanager
+def _locked(out: Path) -> Iterator[None]:
+    """Hold ``out/job.lock`` while the job runs: two jobs on one ``out`` would mix their
+    settings and shards. The lock is taken over from a job of this host that is gone;
+    ``out``, where the lock made it and the job left it empty, is removed again."""
+    made = [p for p in (out, *out.parents) if not p.exists()]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TorchcalliError(f"cannot write into out={out}: {first_line(exc)}") from None
+    lock, mine = out / LOCK, f"{os.getpid()} {socket.gethostname()}"
+    try:
+        _take_lock(lock, mine)
+        try:
+            yield
+        finally:
+            if _holder(lock) == mine:
+                lock.unlink()
+    finally:
+        for p in made:  # only empty folders: rmdir refuses any other
+            try:
+                p.rmdir()
+            except OSError:
+                break
+
+
+def _holder(lock: Path) -> str | None:
+    """The ``pid host`` a lock file holds ("" while its job is writing it), None if gone."""
+    try:
+        return lock.read_text(encoding="utf-8", errors="replace").strip()
+    except FileNotFoundError:
+        return None
+
+
+def _gone(holder: str) -> bool:
+    """Whether the job a lock names ran on this host and is no longer alive."""
+    pid, _, host = holder.partition(" ")
+    if not pid.isdigit() or int(pid) < 1 or host != socket.gethostname():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except OSError:  # alive, someone else's
+        pass
+    return False
+
+
+def _take_lock(lock: Path, mine: str) -> None:
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            holder = _holder(lock)
+            if holder is not None and not _gone(holder):
+                _refuse(lock, holder)
+            if holder is not None:  # a dead job's: set it aside, if no other job did first
+                aside = lock.with_name(f"{LOCK}.{os.getpid()}")
+                try:
+                    os.rename(lock, aside)
+                except FileNotFoundError:
+                    continue
+                if _holder(aside) != holder:  # another job's new lock: put it back
+                    os.rename(aside, lock)
+                    _refuse(lock, _holder(lock) or "")
+                aside.unlink()
+                print(f"{lock}: taking over the lock of job {holder}, which is gone")
+            continue
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(mine + "\n")
+        return
+    raise TorchcalliError(f"cannot take {lock}: other jobs keep taking it")
+
+
+def _refuse(lock: Path, holder: str) -> None:
+    pid, _, host = holder.partition(" ")
+    who = f"the job of pid {pid} on {host}" if host else "a job that has not named itself"
+    raise TorchcalliError(
+        f"out={lock.parent} is in use by {who} ({lock}): wait for it to end, or remove "
+        "the lock if no job runs there"
+    )
 
 
 def _answers(address: str, timeout_s: float = 5.0) -> None:
@@ -311,7 +408,14 @@ def build(job: DatasetJobConfig) -> dict:
     out = Path(job.out)
     chars = resolve_chars(job.chars, job.data.source)
     settings = _settings(job, chars)
-    _check_out(out, settings)
+    _check_out(out)
+    with _locked(out):
+        return _build(job, out, chars, settings)
+
+
+def _build(job: DatasetJobConfig, out: Path, chars: list[str], settings: dict) -> dict:
+    """:func:`build` under the lock: settings compared, then the work."""
+    _check_settings(out, settings)
     batches = [chars[i : i + job.batch_size] for i in range(0, len(chars), job.batch_size)]
     per_shard = max(1, job.shard_size // job.batch_size)
     shards = [batches[i : i + per_shard] for i in range(0, len(batches), per_shard)]
