@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -27,6 +29,7 @@ from torchcalli.data.build import (
     read_index,
     resolve_chars,
 )
+from torchcalli.errors import TorchcalliError
 from torchcalli.optimize import optimize_characters
 
 CHARS = "一二三人中"
@@ -254,3 +257,37 @@ def test_settings_with_a_key_this_job_lacks_are_refused(tmp_path, whole):
     (out / SETTINGS).write_text(json.dumps({**settings, "foo": 1}))
     done = job(out, f"chars={CHARS}", *ARGS, "progress=false")
     assert done.returncode == 2 and "other settings (foo)" in done.stderr, done.stderr
+
+
+@pytest.mark.parametrize(
+    "line, why",
+    [
+        ("no part", "no 'part'"),
+        ("[1, 2]", "a JSON list, not an object"),
+        ("../other/x.safetensors", "is not a file name"),
+        ("/abs/x.safetensors", "is not a file name"),
+    ],
+)
+def test_a_damaged_or_foreign_index_row_is_one_line_naming_it(tmp_path, whole, line, why):
+    """Issue 31 case 11: rows of the wrong shape were a KeyError or an AttributeError in
+    the resume and the loader, and the loader followed shards outside its folder."""
+    out = tmp_path / "ds"
+    shutil.copytree(whole, out)
+    (tmp_path / "other").mkdir()
+    shutil.copy(out / "shard-00001.safetensors", tmp_path / "other" / "x.safetensors")
+    rows = rows_of(out)
+    if line == "no part":
+        del rows[1]["part"]
+    elif line.endswith(".safetensors"):
+        rows[1]["shard"] = line
+    texts = [json.dumps(r, ensure_ascii=False) for r in rows]
+    if line.startswith("["):
+        texts[1] = line
+    (out / INDEX).write_text("\n".join(texts) + "\n", encoding="utf-8")
+    needle = f"{out / INDEX}:2 is not a row of this index ("
+    with pytest.raises(TorchcalliError, match=re.escape(needle)) as err:
+        TrajectoryDataset(out)
+    assert why in str(err.value) and "\n" not in str(err.value)
+    done = job(out, f"chars={CHARS}", *ARGS, "progress=false")
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1 and needle in lines[0], done.stderr

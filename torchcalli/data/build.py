@@ -215,12 +215,15 @@ def _failed(char: str, reason: str) -> dict:
 
 
 def read_index(out: str | os.PathLike) -> list[dict]:
-    """The rows of ``out/index.jsonl``, less those of a part whose shard file is gone.
+    """The rows of ``out/index.jsonl``, each checked to be a row of this job, less
+    those of a part whose shard file is gone.
 
     A row: ``char``, ``codepoint``, ``strokes``, ``orders``, ``iou_128``,
     ``iou_512``, ``time_s``, ``status`` (``ok`` or ``failed`` with its
-    ``reason``), ``shard`` (the file of its tensors; None where it failed) and
-    ``part`` (the shard's number).
+    ``reason``), ``shard`` (the file of its tensors, a name in ``out``; None
+    where it failed) and ``part`` (the shard's number). A line that is not
+    such a row, or a shard outside ``out``, is refused naming the line: the
+    index is damaged or not this job's, and nothing of it is trusted.
     """
     out = Path(out)
     path = out / INDEX
@@ -229,11 +232,41 @@ def read_index(out: str | os.PathLike) -> list[dict]:
     rows = []
     for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
         try:
-            rows.append(json.loads(line))
+            row = json.loads(line)
         except json.JSONDecodeError:
             raise TorchcalliError(f"{path}:{lineno} is not a JSON line: a damaged index") from None
-    lost = {r["part"] for r in rows if r.get("shard") and not (out / r["shard"]).is_file()}
+        problem = _row_problem(row)
+        if problem:
+            raise TorchcalliError(
+                f"{path}:{lineno} is not a row of this index ({problem}): "
+                "the index is damaged or foreign"
+            )
+        rows.append(row)
+    lost = {r["part"] for r in rows if r["shard"] and not (out / r["shard"]).is_file()}
     return [r for r in rows if r["part"] not in lost]
+
+
+def _row_problem(row) -> str | None:
+    """What makes ``row`` no index row of this job, or None; only the keys read here."""
+    if not isinstance(row, dict):
+        return f"a JSON {type(row).__name__}, not an object"
+    ok = row.get("status") == "ok"
+    kinds = {"char": str, "codepoint": str, "status": str, "part": int, "shard": (str, type(None))}
+    if ok:
+        kinds |= {"shard": str, "strokes": int, "iou_512": (int, float)}
+    for key, kind in kinds.items():
+        if key not in row:
+            return f"no {key!r}"
+        if not isinstance(row[key], kind) or isinstance(row[key], bool):
+            return f"{key!r} is {row[key]!r}"
+    if row["status"] not in ("ok", "failed"):
+        return f"'status' is {row['status']!r}, not ok or failed"
+    if row["part"] < 0:
+        return f"'part' is {row['part']}"
+    shard = row["shard"]
+    if shard is not None and (shard in ("", ".", "..") or any(c in shard for c in "/\\\0")):
+        return f"shard {shard!r} is not a file name in the dataset's folder"
+    return None
 
 
 def _settings(job: DatasetJobConfig, chars: list[str]) -> dict:
@@ -414,7 +447,7 @@ def build(job: DatasetJobConfig) -> dict:
 
 
 def _build(job: DatasetJobConfig, out: Path, chars: list[str], settings: dict) -> dict:
-    """:func:`build` under the lock: settings compared, then the work."""
+    """:func:`build` under the lock: settings compared, the index read, the rest run."""
     _check_settings(out, settings)
     batches = [chars[i : i + job.batch_size] for i in range(0, len(chars), job.batch_size)]
     per_shard = max(1, job.shard_size // job.batch_size)
