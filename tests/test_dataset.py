@@ -259,6 +259,31 @@ def test_settings_with_a_key_this_job_lacks_are_refused(tmp_path, whole):
     assert done.returncode == 2 and "other settings (foo)" in done.stderr, done.stderr
 
 
+def test_a_damaged_shard_is_redone_on_resume_and_refused_by_the_loader(tmp_path, whole):
+    """Issue 31 case 4: a truncated shard counted as written, and the loader then
+    failed with safetensors' own error, naming no file."""
+    out = tmp_path / "ds"
+    shutil.copytree(whole, out)
+    cut, flipped = out / "shard-00001.safetensors", out / "shard-00003.safetensors"
+    cut.write_bytes(cut.read_bytes()[:-100])
+    data = bytearray(flipped.read_bytes())
+    data[-1] ^= 1  # in the tensors: safetensors itself cannot tell
+    flipped.write_bytes(bytes(data))
+    with pytest.raises(TorchcalliError, match="^" + re.escape(f"{cut} is damaged")) as err:
+        TrajectoryDataset(out)
+    assert "\n" not in str(err.value)
+    with pytest.raises(TorchcalliError, match="^" + re.escape(f"{flipped} is damaged: its sha256")):
+        TrajectoryDataset(out, where=lambda r: r["part"] == 3)
+    done = job(out, f"chars={CHARS}", *ARGS, "ray.num_cpus=1", "progress=false")
+    assert done.returncode == 0, done.stderr
+    assert f"{cut} is damaged" in done.stdout and f"{flipped} is damaged" in done.stdout
+    assert "(3 already written)" in done.stdout
+    assert [r["char"] for r in rows_of(out)] == list(CHARS)
+    a, b = tensors(out), tensors(whole)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert len(TrajectoryDataset(out)) == len(CHARS)
+
+
 @pytest.mark.parametrize(
     "line, why",
     [

@@ -9,7 +9,8 @@ written; run again with the same settings, it skips the written ones and redoes
 the others batch for batch, so its numbers are those of an uninterrupted run.
 While it runs the job holds ``job.lock`` in ``out`` (its pid and host): a second
 job on the same ``out`` is refused, since the two would mix their settings and
-shards.
+shards. Each index row records its shard's sha256; a resumed job redoes a shard
+that is missing or damaged, and the loader refuses one.
 
 Per character a shard holds (keys ``U+XXXX/<name>``, safetensors):
 ``orders`` (S,) int64, ``nodes`` (S, 3, 9) padded CGL node values in mm,
@@ -20,6 +21,7 @@ header's metadata holds its metrics (``Result.metrics``) as JSON under ``U+XXXX`
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import resource
@@ -51,6 +53,8 @@ INDEX = "index.jsonl"
 SETTINGS = "settings.json"
 SHARD = "shard-{:05d}.safetensors"
 LOCK = "job.lock"
+#: What a shard holds per character (``breaks`` is newer: old shards lack it).
+TENSORS = ("orders", "nodes", "trajectory", "reference", "optimized")
 #: The settings a resumed job must share with the run it resumes.
 _KEPT = ("canvas", "data", "optimize", "schedule", "solver", "splat", "brush", "seed")
 
@@ -215,13 +219,13 @@ def _failed(char: str, reason: str) -> dict:
 
 
 def read_index(out: str | os.PathLike) -> list[dict]:
-    """The rows of ``out/index.jsonl``, each checked to be a row of this job, less
-    those of a part whose shard file is gone.
+    """The rows of ``out/index.jsonl``, each checked to be a row of this job.
 
     A row: ``char``, ``codepoint``, ``strokes``, ``orders``, ``iou_128``,
     ``iou_512``, ``time_s``, ``status`` (``ok`` or ``failed`` with its
     ``reason``), ``shard`` (the file of its tensors, a name in ``out``; None
-    where it failed) and ``part`` (the shard's number). A line that is not
+    where it failed), ``sha256`` (the shard file's, as written; rows written
+    before it lack it) and ``part`` (the shard's number). A line that is not
     such a row, or a shard outside ``out``, is refused naming the line: the
     index is damaged or not this job's, and nothing of it is trusted.
     """
@@ -242,8 +246,7 @@ def read_index(out: str | os.PathLike) -> list[dict]:
                 "the index is damaged or foreign"
             )
         rows.append(row)
-    lost = {r["part"] for r in rows if r["shard"] and not (out / r["shard"]).is_file()}
-    return [r for r in rows if r["part"] not in lost]
+    return rows
 
 
 def _row_problem(row) -> str | None:
@@ -266,7 +269,58 @@ def _row_problem(row) -> str | None:
     shard = row["shard"]
     if shard is not None and (shard in ("", ".", "..") or any(c in shard for c in "/\\\0")):
         return f"shard {shard!r} is not a file name in the dataset's folder"
+    if not isinstance(row.get("sha256", ""), (str, type(None))):
+        return f"'sha256' is {row['sha256']!r}"
     return None
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def check_shards(out: str | os.PathLike, rows: list[dict]) -> dict[str, str]:
+    """The shards of ``rows`` that cannot be trusted, each with why (``is missing``,
+    ``is damaged: ...``).
+
+    A shard is trusted when its sha256 is the one its rows recorded and safetensors
+    opens it and finds each row's tensors and metrics. Rows written before the
+    checksum have only the second check (which catches a truncated file).
+    """
+    from safetensors import SafetensorError, safe_open
+
+    out = Path(out)
+    by_shard: dict[str, list[dict]] = {}
+    for r in rows:
+        if r["shard"] is not None:
+            by_shard.setdefault(r["shard"], []).append(r)
+    bad = {}
+    for shard, its in by_shard.items():
+        path = out / shard
+        if not path.is_file():
+            bad[shard] = "is missing"
+            continue
+        recorded = {r.get("sha256") for r in its} - {None}
+        if recorded and recorded != {_sha256(path)}:
+            bad[shard] = "is damaged: its sha256 is not the one the index recorded"
+            continue
+        try:
+            with safe_open(str(path), framework="pt") as f:
+                keys, meta = set(f.keys()), f.metadata() or {}
+        except (SafetensorError, OSError) as exc:
+            bad[shard] = f"is damaged: {first_line(exc)}"
+            continue
+        for r in its:
+            cp = r["codepoint"]
+            if r["status"] == "ok" and (
+                cp not in meta or any(f"{cp}/{n}" not in keys for n in TENSORS)
+            ):
+                bad[shard] = f"is damaged: it lacks the tensors of {cp} the index names"
+                break
+    return bad
 
 
 def _settings(job: DatasetJobConfig, chars: list[str]) -> dict:
@@ -447,12 +501,17 @@ def build(job: DatasetJobConfig) -> dict:
 
 
 def _build(job: DatasetJobConfig, out: Path, chars: list[str], settings: dict) -> dict:
-    """:func:`build` under the lock: settings compared, the index read, the rest run."""
+    """:func:`build` under the lock: settings compared, written shards checked, the rest run."""
     _check_settings(out, settings)
     batches = [chars[i : i + job.batch_size] for i in range(0, len(chars), job.batch_size)]
     per_shard = max(1, job.shard_size // job.batch_size)
     shards = [batches[i : i + per_shard] for i in range(0, len(batches), per_shard)]
     rows = read_index(out)
+    bad = check_shards(out, rows)
+    for shard, why in bad.items():
+        print(f"{out / shard} {why}: redoing it")
+    lost = {r["part"] for r in rows if r["shard"] in bad}
+    rows = [r for r in rows if r["part"] not in lost]
     done = {r["part"] for r in rows}
     todo = [k for k in range(len(shards)) if k not in done]
     summary = {"chars": len(chars), "shards": len(shards), "resumed": len(shards) - len(todo)}
@@ -519,9 +578,19 @@ def _write_shard(out: Path, k: int, items: list[dict], rows: list[dict]) -> list
     tensors = {key: t.contiguous() for item in items for key, t in item["tensors"].items()}
     # each character's metrics (what optimize_character gives) as JSON in the header
     meta = {i["row"]["codepoint"]: i["metrics"] for i in items if i["metrics"] is not None}
+    sha = None
     if tensors:
         atomic_write(out / name, lambda p: save_file(tensors, str(p), metadata=meta))
-    new = [{**i["row"], "shard": name if i["tensors"] else None, "part": k} for i in items]
+        sha = _sha256(out / name)  # what resume and loader check it against
+    new = [
+        {
+            **i["row"],
+            "shard": name if i["tensors"] else None,
+            "sha256": sha if i["tensors"] else None,
+            "part": k,
+        }
+        for i in items
+    ]
     rows = sorted([*rows, *new], key=lambda r: r["part"])
     text = "".join(json.dumps(r, ensure_ascii=False) + "\n" for r in rows)
     atomic_write_text(out / INDEX, text)
@@ -532,6 +601,7 @@ __all__ = [
     "DatasetJobConfig",
     "RayConfig",
     "build",
+    "check_shards",
     "optimise_batch",
     "read_index",
     "resolve_chars",

@@ -11,7 +11,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
-from torchcalli.data.build import read_index
+from torchcalli.data.build import check_shards, read_index
 from torchcalli.errors import TorchcalliError
 from torchcalli.traj import MAX_ORDER
 
@@ -27,7 +27,9 @@ class TrajectoryDataset(Dataset):
     """Optimised characters of a dataset folder, one item a character.
 
     The shards are opened lazily and memory-mapped (safetensors); an item reads
-    only its own tensors. Characters that failed are left out.
+    only its own tensors. Characters that failed are left out. The shards of the
+    kept characters are checked once, here, against the sha256 the index holds
+    (:func:`~torchcalli.data.build.check_shards`): a missing or damaged one is refused.
 
     Args:
         root: the ``out`` folder of ``scripts/dataset.py``.
@@ -69,6 +71,13 @@ class TrajectoryDataset(Dataset):
             rows = [r for r in rows if r["iou_512"] >= min_iou]
         if where is not None:
             rows = [r for r in rows if where(r)]
+        bad = check_shards(self.root, rows)
+        if bad:
+            shard, why = next(iter(bad.items()))
+            raise TorchcalliError(
+                f"{self.root / shard} {why}: run python scripts/dataset.py out={self.root} "
+                "again with its settings to redo it"
+            )
         self.rows = rows
         self._open: dict[str, object] = {}
 
