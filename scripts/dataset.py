@@ -8,7 +8,9 @@ there is one), or a cluster with ``ray.address=auto`` (or ``ray://host:10001``).
 Writes ``DIR/shard-NNNNN.safetensors`` (whole, atomically), ``DIR/index.jsonl``
 (a row a character: strokes, IoU at 128 and 512 px, time, status, shard) and
 ``DIR/settings.json``. Run again with the same settings, it resumes: finished
-characters are not redone. Every key of ``conf/config.yaml`` applies
+characters are not redone, but a shard that is missing or damaged (its sha256 is in
+the index) is. While it runs it holds ``DIR/job.lock``: a second job on DIR is
+refused. Every key of ``conf/config.yaml`` applies
 (``solver.max_iters=20``, ``brush=simple``). Read it with
 :class:`torchcalli.data.TrajectoryDataset`. A user error prints one line, exit 2.
 """
