@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -18,7 +21,15 @@ from tests.conftest import REPO
 from torchcalli.chars import FETCHED_NAME, embedded_characters
 from torchcalli.config import to_app_config
 from torchcalli.data import TrajectoryDataset, collate
-from torchcalli.data.build import INDEX, optimise_batch, read_index, resolve_chars
+from torchcalli.data.build import (
+    INDEX,
+    LOCK,
+    SETTINGS,
+    optimise_batch,
+    read_index,
+    resolve_chars,
+)
+from torchcalli.errors import TorchcalliError
 from torchcalli.optimize import optimize_characters
 
 CHARS = "一二三人中"
@@ -189,3 +200,119 @@ def test_the_local_launcher_runs_a_sweep(tmp_path):
         json.loads((tmp_path / str(i) / "metrics.json").read_text())["char"] for i in (0, 1)
     )
     assert chars == ["一", "二"]
+
+
+def dead_pid() -> int:
+    """The pid of a process that has ended."""
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    return gone.pid
+
+
+@pytest.mark.parametrize("holder", ["alive", "other host"])
+def test_a_job_on_an_out_another_job_holds_is_refused(tmp_path, holder):
+    """Issue 31 case 3: two jobs on one out with other settings both ran, and the
+    settings file said the one while the shards held the other's results."""
+    out = tmp_path / "ds"
+    out.mkdir()
+    pid, host = (os.getpid(), socket.gethostname()) if holder == "alive" else (dead_pid(), "h2")
+    (out / LOCK).write_text(f"{pid} {host}\n")
+    done = job(out, "chars=二三", *ARGS, "progress=false")
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1, done.stderr
+    assert f"pid {pid} on {host}" in lines[0] and "in use" in lines[0]
+    assert sorted(p.name for p in out.iterdir()) == [LOCK]  # nothing written, lock kept
+    assert (out / LOCK).read_text() == f"{pid} {host}\n"
+
+
+def test_a_stale_lock_is_taken_over_and_released(tmp_path, whole):
+    """The lock of a job of this host that is gone is taken over; the job's lock goes
+    with it, also when the job stops on an error."""
+    out = tmp_path / "ds"
+    out.mkdir()
+    settings = json.loads((whole / SETTINGS).read_text())
+    settings["solver"]["max_iters"] = 2
+    (out / SETTINGS).write_text(json.dumps(settings))
+    (out / LOCK).write_text(f"{dead_pid()} {socket.gethostname()}\n")
+    done = job(out, f"chars={CHARS}", *ARGS, "progress=false")
+    assert done.returncode == 2 and "other settings (solver)" in done.stderr, done.stderr
+    assert "taking over the lock" in done.stdout
+    assert sorted(p.name for p in out.iterdir()) == [SETTINGS]
+
+
+def test_the_lock_goes_on_ctrl_c_and_the_folder_it_made(tmp_path):
+    from torchcalli.data.build import _locked
+
+    out = tmp_path / "new" / "ds"
+    with pytest.raises(KeyboardInterrupt), _locked(out):
+        assert (out / LOCK).read_text().split() == [str(os.getpid()), socket.gethostname()]
+        raise KeyboardInterrupt
+    assert not (tmp_path / "new").exists()
+
+
+def test_settings_with_a_key_this_job_lacks_are_refused(tmp_path, whole):
+    out = tmp_path / "ds"
+    out.mkdir()
+    settings = json.loads((whole / SETTINGS).read_text())
+    (out / SETTINGS).write_text(json.dumps({**settings, "foo": 1}))
+    done = job(out, f"chars={CHARS}", *ARGS, "progress=false")
+    assert done.returncode == 2 and "other settings (foo)" in done.stderr, done.stderr
+
+
+def test_a_damaged_shard_is_redone_on_resume_and_refused_by_the_loader(tmp_path, whole):
+    """Issue 31 case 4: a truncated shard counted as written, and the loader then
+    failed with safetensors' own error, naming no file."""
+    out = tmp_path / "ds"
+    shutil.copytree(whole, out)
+    cut, flipped = out / "shard-00001.safetensors", out / "shard-00003.safetensors"
+    cut.write_bytes(cut.read_bytes()[:-100])
+    data = bytearray(flipped.read_bytes())
+    data[-1] ^= 1  # in the tensors: safetensors itself cannot tell
+    flipped.write_bytes(bytes(data))
+    with pytest.raises(TorchcalliError, match="^" + re.escape(f"{cut} is damaged")) as err:
+        TrajectoryDataset(out)
+    assert "\n" not in str(err.value)
+    with pytest.raises(TorchcalliError, match="^" + re.escape(f"{flipped} is damaged: its sha256")):
+        TrajectoryDataset(out, where=lambda r: r["part"] == 3)
+    done = job(out, f"chars={CHARS}", *ARGS, "ray.num_cpus=1", "progress=false")
+    assert done.returncode == 0, done.stderr
+    assert f"{cut} is damaged" in done.stdout and f"{flipped} is damaged" in done.stdout
+    assert "(3 already written)" in done.stdout
+    assert [r["char"] for r in rows_of(out)] == list(CHARS)
+    a, b = tensors(out), tensors(whole)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert len(TrajectoryDataset(out)) == len(CHARS)
+
+
+@pytest.mark.parametrize(
+    "line, why",
+    [
+        ("no part", "no 'part'"),
+        ("[1, 2]", "a JSON list, not an object"),
+        ("../other/x.safetensors", "is not a file name"),
+        ("/abs/x.safetensors", "is not a file name"),
+    ],
+)
+def test_a_damaged_or_foreign_index_row_is_one_line_naming_it(tmp_path, whole, line, why):
+    """Issue 31 case 11: rows of the wrong shape were a KeyError or an AttributeError in
+    the resume and the loader, and the loader followed shards outside its folder."""
+    out = tmp_path / "ds"
+    shutil.copytree(whole, out)
+    (tmp_path / "other").mkdir()
+    shutil.copy(out / "shard-00001.safetensors", tmp_path / "other" / "x.safetensors")
+    rows = rows_of(out)
+    if line == "no part":
+        del rows[1]["part"]
+    elif line.endswith(".safetensors"):
+        rows[1]["shard"] = line
+    texts = [json.dumps(r, ensure_ascii=False) for r in rows]
+    if line.startswith("["):
+        texts[1] = line
+    (out / INDEX).write_text("\n".join(texts) + "\n", encoding="utf-8")
+    needle = f"{out / INDEX}:2 is not a row of this index ("
+    with pytest.raises(TorchcalliError, match=re.escape(needle)) as err:
+        TrajectoryDataset(out)
+    assert why in str(err.value) and "\n" not in str(err.value)
+    done = job(out, f"chars={CHARS}", *ARGS, "progress=false")
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1 and needle in lines[0], done.stderr

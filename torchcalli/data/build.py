@@ -7,6 +7,10 @@ batches are done, and then the index (``index.jsonl``, one row a character) is
 rewritten with its rows. A job that is killed loses only the shards it had not
 written; run again with the same settings, it skips the written ones and redoes
 the others batch for batch, so its numbers are those of an uninterrupted run.
+While it runs the job holds ``job.lock`` in ``out`` (its pid and host): a second
+job on the same ``out`` is refused, since the two would mix their settings and
+shards. Each index row records its shard's sha256; a resumed job redoes a shard
+that is missing or damaged, and the loader refuses one.
 
 Per character a shard holds (keys ``U+XXXX/<name>``, safetensors):
 ``orders`` (S,) int64, ``nodes`` (S, 3, 9) padded CGL node values in mm,
@@ -17,11 +21,14 @@ header's metadata holds its metrics (``Result.metrics``) as JSON under ``U+XXXX`
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import resource
 import socket
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -45,6 +52,9 @@ from torchcalli.io import atomic_write, atomic_write_text
 INDEX = "index.jsonl"
 SETTINGS = "settings.json"
 SHARD = "shard-{:05d}.safetensors"
+LOCK = "job.lock"
+#: What a shard holds per character (``breaks`` is newer: old shards lack it).
+TENSORS = ("orders", "nodes", "trajectory", "reference", "optimized")
 #: The settings a resumed job must share with the run it resumes.
 _KEPT = ("canvas", "data", "optimize", "schedule", "solver", "splat", "brush", "seed")
 
@@ -209,12 +219,15 @@ def _failed(char: str, reason: str) -> dict:
 
 
 def read_index(out: str | os.PathLike) -> list[dict]:
-    """The rows of ``out/index.jsonl``, less those of a part whose shard file is gone.
+    """The rows of ``out/index.jsonl``, each checked to be a row of this job.
 
     A row: ``char``, ``codepoint``, ``strokes``, ``orders``, ``iou_128``,
     ``iou_512``, ``time_s``, ``status`` (``ok`` or ``failed`` with its
-    ``reason``), ``shard`` (the file of its tensors; None where it failed) and
-    ``part`` (the shard's number).
+    ``reason``), ``shard`` (the file of its tensors, a name in ``out``; None
+    where it failed), ``sha256`` (the shard file's, as written; rows written
+    before it lack it) and ``part`` (the shard's number). A line that is not
+    such a row, or a shard outside ``out``, is refused naming the line: the
+    index is damaged or not this job's, and nothing of it is trusted.
     """
     out = Path(out)
     path = out / INDEX
@@ -223,11 +236,91 @@ def read_index(out: str | os.PathLike) -> list[dict]:
     rows = []
     for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
         try:
-            rows.append(json.loads(line))
+            row = json.loads(line)
         except json.JSONDecodeError:
             raise TorchcalliError(f"{path}:{lineno} is not a JSON line: a damaged index") from None
-    lost = {r["part"] for r in rows if r.get("shard") and not (out / r["shard"]).is_file()}
-    return [r for r in rows if r["part"] not in lost]
+        problem = _row_problem(row)
+        if problem:
+            raise TorchcalliError(
+                f"{path}:{lineno} is not a row of this index ({problem}): "
+                "the index is damaged or foreign"
+            )
+        rows.append(row)
+    return rows
+
+
+def _row_problem(row) -> str | None:
+    """What makes ``row`` no index row of this job, or None; only the keys read here."""
+    if not isinstance(row, dict):
+        return f"a JSON {type(row).__name__}, not an object"
+    ok = row.get("status") == "ok"
+    kinds = {"char": str, "codepoint": str, "status": str, "part": int, "shard": (str, type(None))}
+    if ok:
+        kinds |= {"shard": str, "strokes": int, "iou_512": (int, float)}
+    for key, kind in kinds.items():
+        if key not in row:
+            return f"no {key!r}"
+        if not isinstance(row[key], kind) or isinstance(row[key], bool):
+            return f"{key!r} is {row[key]!r}"
+    if row["status"] not in ("ok", "failed"):
+        return f"'status' is {row['status']!r}, not ok or failed"
+    if row["part"] < 0:
+        return f"'part' is {row['part']}"
+    shard = row["shard"]
+    if shard is not None and (shard in ("", ".", "..") or any(c in shard for c in "/\\\0")):
+        return f"shard {shard!r} is not a file name in the dataset's folder"
+    if not isinstance(row.get("sha256", ""), (str, type(None))):
+        return f"'sha256' is {row['sha256']!r}"
+    return None
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def check_shards(out: str | os.PathLike, rows: list[dict]) -> dict[str, str]:
+    """The shards of ``rows`` that cannot be trusted, each with why (``is missing``,
+    ``is damaged: ...``).
+
+    A shard is trusted when its sha256 is the one its rows recorded and safetensors
+    opens it and finds each row's tensors and metrics. Rows written before the
+    checksum have only the second check (which catches a truncated file).
+    """
+    from safetensors import SafetensorError, safe_open
+
+    out = Path(out)
+    by_shard: dict[str, list[dict]] = {}
+    for r in rows:
+        if r["shard"] is not None:
+            by_shard.setdefault(r["shard"], []).append(r)
+    bad = {}
+    for shard, its in by_shard.items():
+        path = out / shard
+        if not path.is_file():
+            bad[shard] = "is missing"
+            continue
+        recorded = {r.get("sha256") for r in its} - {None}
+        if recorded and recorded != {_sha256(path)}:
+            bad[shard] = "is damaged: its sha256 is not the one the index recorded"
+            continue
+        try:
+            with safe_open(str(path), framework="pt") as f:
+                keys, meta = set(f.keys()), f.metadata() or {}
+        except (SafetensorError, OSError) as exc:
+            bad[shard] = f"is damaged: {first_line(exc)}"
+            continue
+        for r in its:
+            cp = r["codepoint"]
+            if r["status"] == "ok" and (
+                cp not in meta or any(f"{cp}/{n}" not in keys for n in TENSORS)
+            ):
+                bad[shard] = f"is damaged: it lacks the tensors of {cp} the index names"
+                break
+    return bad
 
 
 def _settings(job: DatasetJobConfig, chars: list[str]) -> dict:
@@ -240,25 +333,116 @@ def _settings(job: DatasetJobConfig, chars: list[str]) -> dict:
     }
 
 
-def _check_out(out: Path, settings: dict) -> None:
-    """Refuse an ``out`` that cannot be written, or that holds another dataset."""
+def _check_out(out: Path) -> None:
+    """Refuse an ``out`` that cannot be written."""
     if out.exists() and not out.is_dir():
         raise TorchcalliError(f"out={out} is a file: give a folder")
     parent = next(p for p in (out, *out.parents) if p.exists())
     if not os.access(parent, os.W_OK | os.X_OK):
         raise TorchcalliError(f"out={out} is not writable ({parent} is not): choose another")
+
+
+def _check_settings(out: Path, settings: dict) -> None:
+    """Refuse an ``out`` that holds a dataset made with other settings (under the lock:
+    another job may be writing them)."""
     path = out / SETTINGS
     if path.is_file():
         try:
             before = json.loads(path.read_text(encoding="utf-8"))
         except json.JSONDecodeError:
-            raise TorchcalliError(f"{path} is damaged: remove it or choose another out") from None
-        changed = sorted(k for k in settings.keys() | before.keys() if before.get(k) != settings[k])
+            before = None
+        if not isinstance(before, dict):
+            raise TorchcalliError(f"{path} is damaged: remove it or choose another out")
+        keys = settings.keys() | before.keys()
+        changed = sorted(k for k in keys if before.get(k) != settings.get(k))
         if changed:
             raise TorchcalliError(
                 f"out={out} holds a dataset made with other settings ({', '.join(changed)}): "
                 "run with the same settings to resume it, or choose another out"
             )
+
+
+@contextmanager
+def _locked(out: Path) -> Iterator[None]:
+    """Hold ``out/job.lock`` while the job runs: two jobs on one ``out`` would mix their
+    settings and shards. The lock is taken over from a job of this host that is gone;
+    ``out``, where the lock made it and the job left it empty, is removed again."""
+    made = [p for p in (out, *out.parents) if not p.exists()]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TorchcalliError(f"cannot write into out={out}: {first_line(exc)}") from None
+    lock, mine = out / LOCK, f"{os.getpid()} {socket.gethostname()}"
+    try:
+        _take_lock(lock, mine)
+        try:
+            yield
+        finally:
+            if _holder(lock) == mine:
+                lock.unlink()
+    finally:
+        for p in made:  # only empty folders: rmdir refuses any other
+            try:
+                p.rmdir()
+            except OSError:
+                break
+
+
+def _holder(lock: Path) -> str | None:
+    """The ``pid host`` a lock file holds ("" while its job is writing it), None if gone."""
+    try:
+        return lock.read_text(encoding="utf-8", errors="replace").strip()
+    except FileNotFoundError:
+        return None
+
+
+def _gone(holder: str) -> bool:
+    """Whether the job a lock names ran on this host and is no longer alive."""
+    pid, _, host = holder.partition(" ")
+    if not pid.isdigit() or int(pid) < 1 or host != socket.gethostname():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except OSError:  # alive, someone else's
+        pass
+    return False
+
+
+def _take_lock(lock: Path, mine: str) -> None:
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            holder = _holder(lock)
+            if holder is not None and not _gone(holder):
+                _refuse(lock, holder)
+            if holder is not None:  # a dead job's: set it aside, if no other job did first
+                aside = lock.with_name(f"{LOCK}.{os.getpid()}")
+                try:
+                    os.rename(lock, aside)
+                except FileNotFoundError:
+                    continue
+                if _holder(aside) != holder:  # another job's new lock: put it back
+                    os.rename(aside, lock)
+                    _refuse(lock, _holder(lock) or "")
+                aside.unlink()
+                print(f"{lock}: taking over the lock of job {holder}, which is gone")
+            continue
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(mine + "\n")
+        return
+    raise TorchcalliError(f"cannot take {lock}: other jobs keep taking it")
+
+
+def _refuse(lock: Path, holder: str) -> None:
+    pid, _, host = holder.partition(" ")
+    who = f"the job of pid {pid} on {host}" if host else "a job that has not named itself"
+    raise TorchcalliError(
+        f"out={lock.parent} is in use by {who} ({lock}): wait for it to end, or remove "
+        "the lock if no job runs there"
+    )
 
 
 def _answers(address: str, timeout_s: float = 5.0) -> None:
@@ -311,11 +495,23 @@ def build(job: DatasetJobConfig) -> dict:
     out = Path(job.out)
     chars = resolve_chars(job.chars, job.data.source)
     settings = _settings(job, chars)
-    _check_out(out, settings)
+    _check_out(out)
+    with _locked(out):
+        return _build(job, out, chars, settings)
+
+
+def _build(job: DatasetJobConfig, out: Path, chars: list[str], settings: dict) -> dict:
+    """:func:`build` under the lock: settings compared, written shards checked, the rest run."""
+    _check_settings(out, settings)
     batches = [chars[i : i + job.batch_size] for i in range(0, len(chars), job.batch_size)]
     per_shard = max(1, job.shard_size // job.batch_size)
     shards = [batches[i : i + per_shard] for i in range(0, len(batches), per_shard)]
     rows = read_index(out)
+    bad = check_shards(out, rows)
+    for shard, why in bad.items():
+        print(f"{out / shard} {why}: redoing it")
+    lost = {r["part"] for r in rows if r["shard"] in bad}
+    rows = [r for r in rows if r["part"] not in lost]
     done = {r["part"] for r in rows}
     todo = [k for k in range(len(shards)) if k not in done]
     summary = {"chars": len(chars), "shards": len(shards), "resumed": len(shards) - len(todo)}
@@ -382,9 +578,19 @@ def _write_shard(out: Path, k: int, items: list[dict], rows: list[dict]) -> list
     tensors = {key: t.contiguous() for item in items for key, t in item["tensors"].items()}
     # each character's metrics (what optimize_character gives) as JSON in the header
     meta = {i["row"]["codepoint"]: i["metrics"] for i in items if i["metrics"] is not None}
+    sha = None
     if tensors:
         atomic_write(out / name, lambda p: save_file(tensors, str(p), metadata=meta))
-    new = [{**i["row"], "shard": name if i["tensors"] else None, "part": k} for i in items]
+        sha = _sha256(out / name)  # what resume and loader check it against
+    new = [
+        {
+            **i["row"],
+            "shard": name if i["tensors"] else None,
+            "sha256": sha if i["tensors"] else None,
+            "part": k,
+        }
+        for i in items
+    ]
     rows = sorted([*rows, *new], key=lambda r: r["part"])
     text = "".join(json.dumps(r, ensure_ascii=False) + "\n" for r in rows)
     atomic_write_text(out / INDEX, text)
@@ -395,6 +601,7 @@ __all__ = [
     "DatasetJobConfig",
     "RayConfig",
     "build",
+    "check_shards",
     "optimise_batch",
     "read_index",
     "resolve_chars",
