@@ -45,7 +45,8 @@ def planned(model):
 
 def pybullet_tip(urdf, q: np.ndarray, length_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Brush tip (K, 3) m and orientation (K, 3, 3) by pybullet's own forward kinematics."""
-    p = pytest.importorskip("pybullet")
+    import pybullet as p
+
     client = p.connect(p.DIRECT)
     try:
         robot = p.loadURDF(str(urdf), useFixedBase=True, physicsClientId=client)

@@ -180,7 +180,8 @@ def test_bad_settings_are_user_errors():
 
 
 def test_real_character_medians():
-    chars = pytest.importorskip("torchcalli.chars")
+    from torchcalli import chars
+
     medians = chars.load_character("思").medians_mm(Canvas())
     strokes = [torch.cat((m, torch.full((len(m), 1), 3.0, dtype=m.dtype)), dim=1) for m in medians]
     program = build_program(strokes, RobotConfig())

@@ -131,7 +131,8 @@ def test_fk_matches_numpy_urdf_chain_with_tool(model):
 
 
 def test_fk_matches_pybullet(bare):
-    p = pytest.importorskip("pybullet")
+    import pybullet as p
+
     client = p.connect(p.DIRECT)
     try:
         robot = p.loadURDF(str(bare.urdf), useFixedBase=True, physicsClientId=client)

@@ -129,16 +129,7 @@ def test_catalog_parameters_are_consistent():
 
 
 def _identity_cases(stage: str):
-    names = [n for n, e in CATALOG.items() if e.stage == stage]
-    xfail: dict[str, str] = {}
-    return [
-        pytest.param(
-            n, marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=xfail[n])
-        )
-        if n in xfail
-        else n
-        for n in names
-    ]
+    return [n for n, e in CATALOG.items() if e.stage == stage]
 
 
 @pytest.mark.parametrize("name", _identity_cases("points"))

@@ -141,9 +141,8 @@ def test_similarity_matrix_is_opencvs_rotation_about_the_box_centre():
 
 def test_similarity_matrix_is_the_twin_scanners():
     # the twin's scanner moves the page by the numbers registration recovers
-    scan = pytest.importorskip("torchcalli.twin.scan")
-    if not hasattr(scan, "page_matrix"):
-        pytest.skip("torchcalli.twin.scan has no page_matrix")
+    from torchcalli.twin import scan
+
     args = ((1.5, -2.0), 3.0, 1.02)
     np.testing.assert_allclose(
         where.similarity_matrix(*args, SIZE, 200), scan.page_matrix(200, SIZE, *args), atol=1e-9

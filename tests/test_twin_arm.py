@@ -10,17 +10,14 @@ import numpy as np
 import pytest
 import torch
 
-pytest.importorskip("pybullet")
-pytest.importorskip("pytorch_kinematics")
-
-from torchcalli.errors import TorchcalliError  # noqa: E402
-from torchcalli.robot.config import MotionConfig, RobotConfig  # noqa: E402
-from torchcalli.robot.export import plan_character  # noqa: E402
-from torchcalli.robot.ik import JointTrajectory  # noqa: E402
-from torchcalli.robot.program import APPROACH, LIFT, WRITE, Program, paper_pose  # noqa: E402
-from torchcalli.schedule import Schedule  # noqa: E402
-from torchcalli.twin import arm as arm_module  # noqa: E402
-from torchcalli.twin.arm import ArmConfig, ArmRun, execute  # noqa: E402
+from torchcalli.errors import TorchcalliError
+from torchcalli.robot.config import MotionConfig, RobotConfig
+from torchcalli.robot.export import plan_character
+from torchcalli.robot.ik import JointTrajectory
+from torchcalli.robot.program import APPROACH, LIFT, WRITE, Program, paper_pose
+from torchcalli.schedule import Schedule
+from torchcalli.twin import arm as arm_module
+from torchcalli.twin.arm import ArmConfig, ArmRun, execute
 
 #: The corner of the L stroke and the end of the straight one, paper mm.
 CORNER = np.array([60.0, 60.0])
