@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import functools
 import hashlib
-import json
 import os
 import re
 import shutil
@@ -39,6 +38,7 @@ from torch import Tensor
 
 from torchcalli.canvas import GLYPH_TOP, GLYPH_UNITS, Canvas
 from torchcalli.errors import TorchcalliError
+from torchcalli.io import parse_json, read_json
 
 __all__ = [
     "Character",
@@ -306,24 +306,20 @@ def embedded_characters() -> list[str]:
 
 
 def _read_json_file(path: Path, char: str) -> Character:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise TorchcalliError(f"{path}: corrupt character file ({exc})") from None
-    return character_from_json(char, data, str(path))
+    return character_from_json(char, read_json(path, "corrupt character file"), str(path))
 
 
 @functools.lru_cache(maxsize=4)
 def _graphics_index(path: str, mtime: float) -> dict[str, tuple[int, str]]:
     index = {}
-    with open(path, encoding="utf-8") as fh:
+    with open(path, encoding="utf-8-sig") as fh:  # a byte order mark is skipped
         for lineno, line in enumerate(fh, 1):
             if not line.strip():
                 continue
             try:
-                record = json.loads(line)
+                record = parse_json(line, f"{path}:{lineno}")
                 index[record["character"]] = (lineno, line)
-            except (json.JSONDecodeError, KeyError, TypeError):
+            except (TorchcalliError, KeyError, TypeError):
                 raise TorchcalliError(
                     f"{path}:{lineno}: corrupt graphics.txt line (one JSON object with "
                     "'character', 'strokes', 'medians' per line)"
@@ -340,7 +336,8 @@ def _from_path(char: str, source: Path) -> Character | None:
         if char not in index:
             return None
         lineno, line = index[char]
-        return character_from_json(char, json.loads(line), f"{source}:{lineno}")
+        where = f"{source}:{lineno}"
+        return character_from_json(char, parse_json(line, where), where)
     raise TorchcalliError(f"character data source {source} does not exist")
 
 

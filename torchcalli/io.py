@@ -1,4 +1,5 @@
-"""Atomic output: a file is written whole or not at all, a run directory is marked until it is."""
+"""Files: atomic output (a file is written whole or not at all, a run directory is
+marked until it is) and the reading of a user's files, each refused in one line."""
 
 from __future__ import annotations
 
@@ -105,6 +106,34 @@ def load_torch(path: str | os.PathLike, map_location="cpu"):
         raise TorchcalliError(f"{path} is not a readable torch file: {why}") from None
 
 
+def parse_json(text: str, where: str, what: str = "not valid JSON"):
+    """``json.loads(text)``; bad JSON is a one-line user error: ``where: what (why)``.
+
+    Python's parser recurses once per level of nesting, so nesting is limited to
+    what it reads (about a thousand levels; torchcalli's own files nest 4): a
+    deeper file is refused here instead of ending in a RecursionError traceback.
+    """
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        why = str(exc)
+    except RecursionError:
+        why = "nested too deeply"
+    raise TorchcalliError(f"{where}: {what} ({why})")
+
+
+def read_json(path: str | os.PathLike, what: str = "not valid JSON"):
+    """The JSON of a user's file (:func:`parse_json`); a UTF-8 byte order mark is skipped."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise TorchcalliError(f"{path}: {what} (not UTF-8: {exc.reason})") from None
+    except OSError as exc:
+        raise TorchcalliError(f"cannot read {path}: {exc.strerror or exc}") from None
+    return parse_json(text, str(path), what)
+
+
 #: The file that marks a run directory whose job has not finished; it holds the reason.
 INCOMPLETE = "INCOMPLETE"
 
@@ -133,10 +162,7 @@ def check_complete(run_dir: str | os.PathLike) -> None:
 
 
 def _strokes_from_json(path: Path) -> tuple[list[Tensor], Schedule | None]:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise TorchcalliError(f"{path} is not valid JSON: {exc}") from None
+    data = read_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("strokes"), list):
         raise TorchcalliError(f'{path} must hold {{"strokes": [[[x, y, z], ...], ...]}} in mm')
     if not data["strokes"]:

@@ -40,7 +40,7 @@ from torchcalli.chars import (
 )
 from torchcalli.config import AppConfig
 from torchcalli.errors import TorchcalliError, first_line
-from torchcalli.io import atomic_write, atomic_write_text
+from torchcalli.io import atomic_write, atomic_write_text, parse_json, read_json
 
 INDEX = "index.jsonl"
 SETTINGS = "settings.json"
@@ -105,7 +105,7 @@ def resolve_chars(spec: str, source: str = "auto") -> list[str]:
     elif os.sep in spec or Path(spec).is_file():
         path = Path(spec)
         try:
-            text = path.read_text(encoding="utf-8")
+            text = path.read_text(encoding="utf-8-sig")  # a byte order mark is not a character
         except FileNotFoundError:
             raise TorchcalliError(f"chars file {path} does not exist") from None
         except (OSError, UnicodeDecodeError) as exc:
@@ -223,8 +223,8 @@ def read_index(out: str | os.PathLike) -> list[dict]:
     rows = []
     for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
         try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
+            rows.append(parse_json(line, f"{path}:{lineno}"))
+        except TorchcalliError:
             raise TorchcalliError(f"{path}:{lineno} is not a JSON line: a damaged index") from None
     lost = {r["part"] for r in rows if r.get("shard") and not (out / r["shard"]).is_file()}
     return [r for r in rows if r["part"] not in lost]
@@ -250,8 +250,8 @@ def _check_out(out: Path, settings: dict) -> None:
     path = out / SETTINGS
     if path.is_file():
         try:
-            before = json.loads(path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError:
+            before = read_json(path)
+        except TorchcalliError:
             raise TorchcalliError(f"{path} is damaged: remove it or choose another out") from None
         changed = sorted(k for k in settings.keys() | before.keys() if before.get(k) != settings[k])
         if changed:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -13,6 +12,7 @@ from torch.utils.data import Dataset
 
 from torchcalli.data.build import read_index
 from torchcalli.errors import TorchcalliError
+from torchcalli.io import parse_json
 from torchcalli.traj import MAX_ORDER
 
 #: Nodes of the highest order: the padded node axis.
@@ -105,7 +105,9 @@ class TrajectoryDataset(Dataset):
             "orders": orders,
             "breaks": breaks,
             "trajectory": get("trajectory"),
-            "metrics": json.loads(self._open[row["shard"]].metadata()[row["codepoint"]]),
+            "metrics": parse_json(
+                self._open[row["shard"]].metadata()[row["codepoint"]], str(self.root / row["shard"])
+            ),
         }
 
     def __getstate__(self) -> dict:  # DataLoader workers open their own handles

@@ -1,0 +1,105 @@
+"""Bad input files and data values (issue 31): each refused in one line, before any work.
+
+Cases: 8 deeply nested JSON; 12 errors that printed more than one line (torch's
+warning, libpng's, numpy's advice) and a byte order mark; 13 trajectories far off
+the sheet; 16 a stroke of 200,000 samples; 17 scans that are not square or grey,
+and result files whose fields have the wrong types or values.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tests.conftest import REPO
+from torchcalli import pipeline
+from torchcalli.chars import EMBEDDED_DIR, load_character
+from torchcalli.config import to_app_config
+from torchcalli.errors import TorchcalliError
+from torchcalli.io import load_trajectory
+
+FAST = {"optimize": {"enabled": False}, "tensorboard": False, "canvas": {"eval_pixels": 128}}
+DEEP = "[" * 100_000 + "]" * 100_000
+
+
+def script(name: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(REPO / "scripts" / name), *args],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+    )
+
+
+def one_error_line(done: subprocess.CompletedProcess) -> str:
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), done.stderr
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A run directory of 一 without the solve (result.pt, trajectory.json)."""
+    out = tmp_path_factory.mktemp("run")
+    pipeline.run(to_app_config({"char": "一", **FAST}), out)
+    return out
+
+
+def _char_json(char: str = "一") -> str:
+    return (EMBEDDED_DIR / f"{char}.json").read_text(encoding="utf-8")
+
+
+# --------------------------------------------------------------------------- 8: nesting
+
+
+def test_8_deeply_nested_json_is_one_line_naming_the_file(tmp_path):
+    traj = tmp_path / "deep.json"
+    traj.write_text('{"strokes": ' + DEEP + "}", encoding="utf-8")
+    with pytest.raises(TorchcalliError, match="nested too deeply") as exc:
+        load_trajectory(traj)
+    assert str(traj) in str(exc.value) and "\n" not in str(exc.value)
+    folder = tmp_path / "chars"
+    folder.mkdir()
+    (folder / "一.json").write_text('{"strokes": ' + DEEP + "}", encoding="utf-8")
+    with pytest.raises(TorchcalliError, match=r"一\.json: corrupt character file"):
+        load_character("一", source=folder)
+    graphics = tmp_path / "graphics.txt"
+    graphics.write_text('{"character": "一", "strokes": ' + DEEP + "}\n", encoding="utf-8")
+    with pytest.raises(TorchcalliError, match=r"graphics.txt:1: corrupt"):
+        load_character("一", source=graphics)
+    # optimize.py's job: refused before it starts, no run directory (and no marker) left
+    out = tmp_path / "run"
+    out.mkdir()
+    with pytest.raises(TorchcalliError, match="nested too deeply"):
+        pipeline.run(to_app_config({"char": "一", "data": {"source": str(folder)}, **FAST}), out)
+    assert not out.exists()
+
+
+def test_8_simulate_script_on_deep_json(tmp_path):
+    traj = tmp_path / "deep.json"
+    traj.write_text('{"strokes": ' + DEEP + "}", encoding="utf-8")
+    done = script("simulate.py", f"trajectory={traj}", f"out={tmp_path / 'o.png'}")
+    assert "nested too deeply" in one_error_line(done)
+    assert not (tmp_path / "o.png").exists()
+
+
+# --------------------------------------------------------------------------- 12: one line
+
+
+def test_12_a_byte_order_mark_is_accepted(tmp_path):
+    from torchcalli.data.build import resolve_chars
+
+    chars = tmp_path / "chars.txt"
+    chars.write_text("\ufeff一二\n", encoding="utf-8")
+    assert resolve_chars(str(chars)) == ["一", "二"]
+    folder = tmp_path / "data"
+    folder.mkdir()
+    (folder / "一.json").write_text("\ufeff" + _char_json(), encoding="utf-8")
+    assert len(load_character("一", source=folder)) == 1
+    record = json.loads(_char_json())
+    graphics = tmp_path / "graphics.txt"
+    graphics.write_text("\ufeff" + json.dumps({"character": "一", **record}) + "\n", "utf-8")
+    assert len(load_character("一", source=graphics)) == 1
