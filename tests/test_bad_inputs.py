@@ -8,10 +8,15 @@ and result files whose fields have the wrong types or values.
 
 from __future__ import annotations
 
+import io
 import json
+import pickle
 import subprocess
 import sys
+import warnings
 
+import cv2
+import numpy as np
 import pytest
 
 from tests.conftest import REPO
@@ -19,7 +24,7 @@ from torchcalli import pipeline
 from torchcalli.chars import EMBEDDED_DIR, load_character
 from torchcalli.config import to_app_config
 from torchcalli.errors import TorchcalliError
-from torchcalli.io import load_trajectory
+from torchcalli.io import load_torch, load_trajectory
 
 FAST = {"optimize": {"enabled": False}, "tensorboard": False, "canvas": {"eval_pixels": 128}}
 DEEP = "[" * 100_000 + "]" * 100_000
@@ -87,6 +92,51 @@ def test_8_simulate_script_on_deep_json(tmp_path):
 
 
 # --------------------------------------------------------------------------- 12: one line
+
+
+class _Foreign:  # pickled by reference: the safe loader refuses it
+    pass
+
+
+def test_12_plain_pickle_is_refused_without_torch_warning(tmp_path):
+    path = tmp_path / "plain.pt"
+    path.write_bytes(pickle.dumps({"trajectory": _Foreign()}))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(TorchcalliError, match="not a readable torch file"):
+            load_torch(path)
+    assert [str(w.message) for w in caught] == []
+    done = script("simulate.py", f"trajectory={path}", f"out={tmp_path / 'o.png'}")
+    assert str(path) in one_error_line(done)
+
+
+def test_12_damaged_png_scan_prints_nothing_but_the_error(tmp_path, capfd):
+    from torchcalli.sim2real.where import load_scan
+
+    page = np.full((256, 256), 255, np.uint8)
+    page[100:150, 30:220] = 0
+    data = cv2.imencode(".png", page)[1].tobytes()
+    broken = data[:60] + b"\xff" * 40 + data[100:]
+    for name, damaged in (("short.png", data[: len(data) // 2]), ("bad.png", broken)):
+        (tmp_path / name).write_bytes(damaged)
+        with pytest.raises(TorchcalliError, match="not a readable PNG"):
+            load_scan(tmp_path / name)
+    assert capfd.readouterr().err == ""  # libpng's "Read Error" was dropped
+
+
+def test_12_broken_program_npz_does_not_advise_an_unsafe_load(tmp_path):
+    from torchcalli.robot.export import load_joint_trajectory
+
+    path = tmp_path / "program.npz"
+    path.write_bytes(pickle.dumps({"q": 1}))
+    with pytest.raises(TorchcalliError, match="cannot read the robot program") as exc:
+        load_joint_trajectory(path, ("j1",))
+    assert "allow_pickle" not in str(exc.value) and "unsafely" not in str(exc.value)
+    buf = io.BytesIO()
+    np.savez(buf, t=np.array([object()], dtype=object))
+    path.write_bytes(buf.getvalue())
+    with pytest.raises(TorchcalliError, match="cannot read the robot program"):
+        load_joint_trajectory(path, ("j1",))
 
 
 def test_12_a_byte_order_mark_is_accepted(tmp_path):

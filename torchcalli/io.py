@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import tempfile
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -85,18 +88,37 @@ def atomic_dir(path: str | os.PathLike, fill: Callable[[Path], None]) -> Path:
     return path
 
 
+@contextmanager
+def c_stderr_silenced() -> Iterator[None]:
+    """Within it, what C libraries write to stderr is dropped (libpng's "Read Error"
+    before cv2 returns None for a damaged PNG): the caller refuses the file in one line."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+
+
 def load_torch(path: str | os.PathLike, map_location="cpu"):
     """A torch file's contents, loaded without running code from it (weights_only).
 
     A missing, corrupt or foreign file is a user error of one line. Torch's own
     advice for a failed safe load (load it unsafely) is wrong for a user's file and
-    is not repeated.
+    is not repeated, nor are its warnings while reading one (a plain pickle's
+    protocol), which would print before that line.
     """
     path = Path(path)
     if not path.is_file():
         raise TorchcalliError(f"{path} does not exist")
     try:
-        return torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # torch raises many kinds for a corrupt or foreign file
         text = str(exc)
         if "Weights only load failed" in text or "weights_only" in text:

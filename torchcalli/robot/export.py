@@ -17,7 +17,7 @@ import torch
 import trimesh
 from torch import Tensor
 
-from torchcalli.errors import TorchcalliError
+from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.io import atomic_write_bytes, atomic_write_text
 from torchcalli.robot.config import RobotConfig, as_robot_config
 from torchcalli.robot.ik import JointTrajectory, plan_joints, trajectory_report
@@ -274,7 +274,9 @@ def load_joint_trajectory(path: str | Path, joint_names: tuple[str, ...]) -> Joi
     except FileNotFoundError:
         raise TorchcalliError(f"robot program {path} does not exist") from None
     except Exception as exc:  # a damaged archive: zipfile, pickle or value errors
-        raise TorchcalliError(f"cannot read the robot program {path}: {exc}") from None
+        # numpy's advice for pickled data (load it unsafely) is wrong for a user's file
+        why = "not an .npz archive of arrays" if "pickle" in str(exc) else first_line(exc)
+        raise TorchcalliError(f"cannot read the robot program {path}: {why}") from None
     need = {"t", "position_base_mm", "position_paper_mm", "rotation_base", "segment", "stroke"}
     need |= {"q", "velocity", "position_error_mm", "orientation_error_deg", "time_scale"}
     missing = sorted(need - set(arrays))

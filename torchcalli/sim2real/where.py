@@ -42,6 +42,7 @@ from scipy.spatial import cKDTree
 from torch import Tensor
 
 from torchcalli.errors import TorchcalliError
+from torchcalli.io import c_stderr_silenced
 from torchcalli.optimize import iou as _iou_tensor
 from torchcalli.pipeline import overlay
 
@@ -176,7 +177,8 @@ def load_scan(path: str | Path) -> np.ndarray:
         data = np.frombuffer(path.read_bytes(), dtype=np.uint8)
     except OSError as exc:
         raise TorchcalliError(f"cannot read scan {path}: {exc.strerror or exc}") from None
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    with c_stderr_silenced():
+        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if image is None:
         raise TorchcalliError(f"scan {path} is not a readable PNG or JPEG image")
     white = np.iinfo(image.dtype).max if np.issubdtype(image.dtype, np.integer) else 1.0
