@@ -18,13 +18,16 @@ import warnings
 import cv2
 import numpy as np
 import pytest
+import torch
 
+import torchcalli as tc
 from tests.conftest import REPO
 from torchcalli import pipeline
 from torchcalli.chars import EMBEDDED_DIR, load_character
 from torchcalli.config import to_app_config
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import load_torch, load_trajectory
+from torchcalli.optimize import Result
 
 FAST = {"optimize": {"enabled": False}, "tensorboard": False, "canvas": {"eval_pixels": 128}}
 DEEP = "[" * 100_000 + "]" * 100_000
@@ -153,3 +156,51 @@ def test_12_a_byte_order_mark_is_accepted(tmp_path):
     graphics = tmp_path / "graphics.txt"
     graphics.write_text("\ufeff" + json.dumps({"character": "一", **record}) + "\n", "utf-8")
     assert len(load_character("一", source=graphics)) == 1
+
+
+# --------------------------------------------------------------------------- 13: off the sheet
+
+
+def test_13_write_twin_refuses_a_scaled_trajectory_before_planning(run_dir, monkeypatch):
+    from torchcalli.robot import export
+    from torchcalli.twin import write_twin
+
+    result = Result.load(run_dir / "result.pt")
+    scaled = Result(**{**result.to_dict(), "trajectory": result.trajectory * 1e6})
+
+    def plan(*args, **kwargs):
+        raise AssertionError("planned before the trajectory was checked")
+
+    monkeypatch.setattr(export, "plan_character", plan)
+    with pytest.raises(TorchcalliError, match="leaves the sheet") as exc:
+        write_twin(scaled)
+    assert "-30 to 150 mm" in str(exc.value) and "robot.paper.size_mm" in str(exc.value)
+
+
+def test_13_build_program_refuses_strokes_off_the_sheet():
+    from torchcalli.robot.config import RobotConfig
+    from torchcalli.robot.program import build_program
+
+    stroke = torch.tensor([[20.0, 30.0, 2.0], [1e4, 30.0, 2.0]], dtype=torch.float64)
+    with pytest.raises(TorchcalliError, match="leaves the sheet in stroke 0"):
+        build_program([stroke], RobotConfig())
+
+
+@pytest.mark.parametrize(
+    ("point", "message"),
+    [((1e30, 0.0, 1.0), "x, y must be within"), ((10.0, 10.0, 1e6), "z .* must be within")],
+)
+def test_13_list_form_checks_what_the_tensor_form_checks(point, message):
+    stroke = torch.tensor([point, (20.0, 20.0, 1.0)])
+    with pytest.raises(TorchcalliError, match=message):
+        tc.simulate(stroke[None])  # the tensor form
+    with pytest.raises(TorchcalliError, match="stroke 0: " + message):
+        tc.simulate([stroke])
+
+
+def test_13_simulate_script_on_far_points(tmp_path):
+    traj = tmp_path / "far.json"
+    traj.write_text(json.dumps({"strokes": [[[1e30, 0, 1], [0, 0, 1]]]}), encoding="utf-8")
+    done = script("simulate.py", f"trajectory={traj}", f"out={tmp_path / 'o.png'}")
+    assert "x, y must be within" in one_error_line(done)
+    assert not (tmp_path / "o.png").exists()

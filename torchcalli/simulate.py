@@ -108,11 +108,16 @@ def _check_points(points: Tensor, what: str = "points") -> None:
         )
     if points.dtype not in (torch.float32, torch.float64):
         raise TorchcalliError(f"{what} must be float32 or float64 mm, got {points.dtype}")
+    _check_range(points, what, "contain")
+
+
+def _check_range(points: Tensor, what: str, verb: str) -> None:
+    """Refuse (..., 3) mm points that are not finite or out of range (MAX_XY_MM, MAX_Z_MM)."""
     p = points.detach()
     xy, z = p[..., :2].abs(), p[..., 2].abs()
     if not bool(torch.isfinite(p).all() & (xy <= MAX_XY_MM).all() & (z <= MAX_Z_MM).all()):
         if not bool(torch.isfinite(p).all()):
-            raise TorchcalliError(f"{what} contain NaN or infinite values")
+            raise TorchcalliError(f"{what} {verb} NaN or infinite values")
         if not bool((xy <= MAX_XY_MM).all()):
             raise TorchcalliError(
                 f"{what}: x, y must be within +-{MAX_XY_MM:g} mm, got {float(xy.max()):g}"
@@ -156,8 +161,7 @@ def stack_strokes(trajectory: Tensor | Sequence[Tensor]) -> tuple[Tensor, list[i
             raise TorchcalliError(f"stroke {s} needs at least 2 samples, got {stroke.shape[0]}")
         if not stroke.is_floating_point():
             raise TorchcalliError(f"stroke {s} must be floating point mm, got {stroke.dtype}")
-        if not bool(torch.isfinite(stroke.detach()).all()):
-            raise TorchcalliError(f"stroke {s} contains NaN or infinite values")
+        _check_range(stroke, f"stroke {s}", "contains")  # as the tensor form
         if stroke.device != trajectory[0].device:
             raise TorchcalliError(
                 f"stroke {s} is on {stroke.device}, stroke 0 on {trajectory[0].device}: "

@@ -32,6 +32,7 @@ __all__ = [
     "Program",
     "brush_rotation",
     "build_program",
+    "check_on_sheet",
     "paper_pose",
     "paper_to_base",
 ]
@@ -245,6 +246,33 @@ def _check_strokes(trajectory: list[Tensor] | Tensor) -> list[Tensor]:
     return strokes
 
 
+def check_on_sheet(trajectory: list[Tensor] | Tensor, paper: PaperConfig) -> None:
+    """Refuse strokes that leave the sheet, before any planning.
+
+    The sheet is the character box (``paper.size_mm``) with ``paper.margin_mm``
+    around it; |z| is at most :data:`torchcalli.simulate.MAX_Z_MM`. A trajectory
+    scaled by 1e6 was otherwise cut into waypoints for a minute (12 GB) before the
+    IK blamed ``robot.paper.xyz_mm``.
+
+    Args:
+        trajectory: S tensors (M_s, 3) mm (or one (S, M, 3) tensor), paper frame.
+        paper: the paper's size and margin.
+    """
+    from torchcalli.simulate import MAX_Z_MM
+
+    size, margin = float(paper.size_mm), float(paper.margin_mm)
+    lo, hi = -margin, size + margin
+    for s, stroke in enumerate(_check_strokes(trajectory)):
+        xy, z = stroke[:, :2], stroke[:, 2]
+        if not bool(((xy >= lo) & (xy <= hi)).all() & (z.abs() <= MAX_Z_MM).all()):
+            raise TorchcalliError(
+                f"the trajectory leaves the sheet in stroke {s}: x, y must be within {lo:g} to "
+                f"{hi:g} mm (robot.paper.size_mm {size:g} and margin_mm {margin:g}) and |z| "
+                f"<= {MAX_Z_MM:g} mm, got x, y {float(xy.min()):g} to {float(xy.max()):g}, "
+                f"z {float(z.min()):g} to {float(z.max()):g}"
+            )
+
+
 def _dip(w: _Waypoints, cfg: RobotConfig, stroke: int) -> None:
     """Paper, "Improving the Sim2Real Gap": press to flatten, then edges with shrinking extent."""
     m, d, stone = cfg.motion, cfg.dip, cfg.ink_stone
@@ -296,6 +324,7 @@ def build_program(
     """
     strokes = _check_strokes(trajectory)
     _check(cfg)
+    check_on_sheet(strokes, cfg.paper)
     schedule = Schedule.build(len(strokes)) if schedule is None else schedule
     schedule.check_strokes(len(strokes))
     pose = paper_pose(cfg.paper)

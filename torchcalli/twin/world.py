@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 from torchcalli.errors import TorchcalliError, first_line
-from torchcalli.robot.program import APPROACH, DIP, LIFT, WRITE, paper_pose
+from torchcalli.robot.program import APPROACH, DIP, LIFT, WRITE, check_on_sheet, paper_pose
 from torchcalli.twin import arm, bristles, calibration, ink, marks, paper, scan
 from torchcalli.twin.raster import Raster, StrokePath
 
@@ -154,6 +154,7 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
     if isinstance(cfg.supersample, bool) or not 1 <= int(cfg.supersample) <= 8:
         raise TorchcalliError(f"twin.supersample must be 1 to 8, got {cfg.supersample}")
     _check_effects(cfg, app)
+    check_on_sheet(result.trajectory, app.robot.paper)  # before minutes of planning
     schedule = result.schedule
     timings = dict.fromkeys(("plan", "arm", "brush", "paper", "scan"), 0.0)
     t0 = time.perf_counter()
