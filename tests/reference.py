@@ -57,3 +57,25 @@ def rasterize_dense(
         rho = torch.where(inside, rho, torch.zeros_like(rho))
     B = splats.amplitude.shape[0]
     return ink_from_density(rho.sum(dim=1).reshape((B,) + canvas.shape))
+
+
+def relax_dense(target: Tensor, start: Tensor, k: float) -> Tensor:
+    """Reference for :meth:`DynamicBrush._relax`: the whole run as one (M, M) matmul.
+
+    Paper eqs. (6), (7): s_i = k s_(i-1) + (1 - k) target_i, s_0 = start, written as
+    s = target L^T + start k^i with L_ij = (1 - k) k^(i-j) (1 <= j <= i): the
+    brush's own path before it went in blocks (memory M^2).
+
+    Args:
+        target: (B, M) mm; start: (B,) mm.
+    Returns:
+        (B, M) mm.
+    """
+    m = target.shape[1]
+    i = torch.arange(m, device=target.device)
+    lag = i[:, None] - i[None, :]
+    use = (lag >= 0) & (i[None, :] >= 1)
+    full = torch.full((m, m), k, dtype=target.dtype, device=target.device)
+    lower = torch.where(use, (1.0 - k) * full.pow(lag.clamp(min=0)), torch.zeros_like(full))
+    carry = torch.full((m,), k, dtype=target.dtype, device=target.device).pow(i)
+    return target @ lower.T + start[:, None] * carry

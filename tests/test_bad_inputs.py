@@ -22,7 +22,9 @@ import torch
 
 import torchcalli as tc
 from tests.conftest import REPO
+from tests.reference import relax_dense
 from torchcalli import pipeline
+from torchcalli.brush import DynamicBrush
 from torchcalli.chars import EMBEDDED_DIR, load_character
 from torchcalli.config import to_app_config
 from torchcalli.errors import TorchcalliError
@@ -204,3 +206,41 @@ def test_13_simulate_script_on_far_points(tmp_path):
     done = script("simulate.py", f"trajectory={traj}", f"out={tmp_path / 'o.png'}")
     assert "x, y must be within" in one_error_line(done)
     assert not (tmp_path / "o.png").exists()
+
+
+# --------------------------------------------------------------------------- 16: long strokes
+
+
+@pytest.mark.parametrize("k", [0.0, 0.5, 0.93])
+@pytest.mark.parametrize("m", [2, 7, 50])
+@pytest.mark.parametrize("block", [1, 3, 256])
+def test_16_blocked_relaxation_equals_the_dense_one(k, m, block):
+    brush = DynamicBrush()
+    gen = torch.Generator().manual_seed(m)
+    target = torch.rand(3, m, dtype=torch.float64, generator=gen).requires_grad_()
+    start = torch.rand(3, dtype=torch.float64, generator=gen).requires_grad_()
+    got = brush._relax(target, start, k, block=block)
+    want = relax_dense(target, start, k)
+    torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)
+    weights = torch.rand(3, m, dtype=torch.float64, generator=gen)
+    g_got = torch.autograd.grad((got * weights).sum(), (target, start))
+    g_want = torch.autograd.grad((want * weights).sum(), (target, start))
+    for a, b in zip(g_got, g_want, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+    if m == 7:
+        assert torch.autograd.gradcheck(
+            lambda t, s: brush._relax(t, s, k, block=block), (target, start)
+        )
+
+
+def test_16_a_stroke_of_200000_samples_relaxes_in_linear_memory():
+    from scipy.signal import lfilter
+
+    brush = DynamicBrush()
+    k = brush.inertia_width
+    target = torch.rand(1, 200_000, dtype=torch.float64)
+    start = torch.tensor([0.3], dtype=torch.float64)
+    got = brush._relax(target, start, k)  # the (M, M) matrix was 320 GB
+    # the recurrence itself, s_i = k s_(i-1) + (1 - k) t_i, by scipy's linear filter
+    rest, _ = lfilter([1 - k], [1, -k], target[0, 1:].numpy(), zi=[k * 0.3])
+    np.testing.assert_allclose(got[0].numpy(), np.concatenate(([0.3], rest)), rtol=1e-9, atol=1e-12)

@@ -49,6 +49,10 @@ from torchcalli.footprint import TEARDROP, Footprint
 
 __all__ = ["DynamicBrush", "teardrop_footprint"]
 
+#: Samples per matmul of the width and drag relaxation (:meth:`DynamicBrush._relax`):
+#: its (C, C) matrix is 0.5 MB in float64, and the optimiser's strokes fit one block.
+RELAX_BLOCK = 256
+
 
 def _polyval(coeffs: tuple[float, ...], z: Tensor) -> Tensor:
     """Horner evaluation, highest power first."""
@@ -156,11 +160,14 @@ class DynamicBrush:
         check_points(points)
         return dipped_state(points, self.initial_direction_mm)
 
-    def _relax(self, target: Tensor, start: Tensor, k: float) -> Tensor:
+    def _relax(self, target: Tensor, start: Tensor, k: float, block: int = RELAX_BLOCK) -> Tensor:
         """Paper eqs. (6), (7) in closed form: s_i = k s_{i-1} + (1 - k) target_i, s_0 = start.
 
-        The recurrence is linear and independent of the friction, so the whole run
-        is one matmul with L_ij = (1 - k) k^(i-j) (1 <= j <= i) instead of a loop.
+        The recurrence is linear and independent of the friction, so a block of C
+        samples is one matmul with L_pq = (1 - k) k^(p-q) (q <= p) plus the carry
+        k^(p+1) of the value before the block, instead of a loop over samples. Blocks
+        of ``block`` samples keep memory linear in M (one (M, M) matrix was 320 GB at
+        M = 200,000); a stroke of at most ``block`` + 1 samples is one block.
 
         Args:
             target: (B, M) mm, Width(z) or Drag(z) at every sample.
@@ -169,15 +176,21 @@ class DynamicBrush:
             (B, M) mm.
         """
         m = target.shape[1]
-        i = torch.arange(m, device=target.device)
-        lag = i[:, None] - i[None, :]  # (M, M)
-        use = (lag >= 0) & (i[None, :] >= 1)
-        weights = (1.0 - k) * torch.full((m, m), k, dtype=target.dtype, device=target.device).pow(
+        c = max(min(block, m - 1), 1)
+        i = torch.arange(c, device=target.device)
+        lag = i[:, None] - i[None, :]  # (C, C)
+        powers = torch.full((c, c), k, dtype=target.dtype, device=target.device).pow(
             lag.clamp(min=0)
         )
-        lower = torch.where(use, weights, torch.zeros_like(weights))
-        carry = torch.full((m,), k, dtype=target.dtype, device=target.device).pow(i)
-        return target @ lower.T + start[:, None] * carry
+        lower = torch.where(lag >= 0, (1.0 - k) * powers, torch.zeros_like(powers))
+        carry = torch.full((c,), k, dtype=target.dtype, device=target.device).pow(i + 1)
+        runs, s = [start[:, None]], start
+        for a in range(1, m, c):  # samples a .. a + n - 1 from s = s_(a-1)
+            n = min(c, m - a)
+            run = target[:, a : a + n] @ lower[:n, :n].T + s[:, None] * carry[:n]
+            runs.append(run)
+            s = run[:, -1]
+        return torch.cat(runs, dim=1)
 
     def step(self, state: Tensor, point: Tensor) -> Tensor:
         """Advance the brush by one commanded point (paper eqs. (3)-(9)).
