@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import pickle
 import subprocess
 import sys
@@ -28,7 +29,7 @@ from torchcalli.brush import DynamicBrush
 from torchcalli.chars import EMBEDDED_DIR, load_character
 from torchcalli.config import to_app_config
 from torchcalli.errors import TorchcalliError
-from torchcalli.io import load_torch, load_trajectory
+from torchcalli.io import INCOMPLETE, load_torch, load_trajectory
 from torchcalli.optimize import Result
 
 FAST = {"optimize": {"enabled": False}, "tensorboard": False, "canvas": {"eval_pixels": 128}}
@@ -244,3 +245,70 @@ def test_16_a_stroke_of_200000_samples_relaxes_in_linear_memory():
     # the recurrence itself, s_i = k s_(i-1) + (1 - k) t_i, by scipy's linear filter
     rest, _ = lfilter([1 - k], [1, -k], target[0, 1:].numpy(), zi=[k * 0.3])
     np.testing.assert_allclose(got[0].numpy(), np.concatenate(([0.3], rest)), rtol=1e-9, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- 17: scans, results
+
+
+def _scan(path, gray: np.ndarray):
+    cv2.imwrite(str(path), gray.astype(np.uint8))
+    return path
+
+
+def test_17_a_scan_far_from_square_is_refused(tmp_path):
+    from torchcalli.sim2real.where import load_scan
+
+    page = np.full((100, 2000), 255, np.uint8)
+    page[40:60, 100:1900] = 0
+    with pytest.raises(TorchcalliError, match=r"2000 x 100 px: crop it to the square") as exc:
+        load_scan(_scan(tmp_path / "wide.png", page))
+    assert "\n" not in str(exc.value)
+    page = np.full((1000, 1015), 255, np.uint8)  # within 2 %: a hand-cropped box
+    page[400:600, 100:900] = 0
+    assert load_scan(_scan(tmp_path / "ok.png", page)).shape == (1000, 1015)
+
+
+def test_17_a_grey_sheet_reads_as_ink_0(tmp_path):
+    from torchcalli.sim2real.where import load_scan
+
+    with pytest.raises(TorchcalliError, match="is blank"):  # grey paper, nothing written
+        load_scan(_scan(tmp_path / "grey.png", np.full((64, 64), 121)))
+    page = np.full((64, 64), 121)
+    page[20:40, 10:50] = 0
+    ink = load_scan(_scan(tmp_path / "written.png", page))
+    assert ink[0, 0] == 0.0 and ink[30, 30] == 1.0
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("char", 19968, "'char' must be the character"),
+        ("metrics", "{}", "'metrics' must be a dict"),
+        ("breaks", ((0.0, 0.7, 0.4, 1.0),), "'breaks' of stroke 1 must rise"),
+        ("times", "nan", "'times' contains NaN"),
+        ("times", "back", "'times' must not decrease"),
+        ("orders", "float", "'orders' must hold whole numbers"),
+        ("trajectory", "short", "'trajectory' has shape"),
+    ],
+)
+def test_17_result_fields_are_checked(run_dir, tmp_path, key, value, message):
+    data = torch.load(run_dir / "result.pt", weights_only=True)
+    if value == "nan":
+        value = data[key].clone()
+        value[0, 3] = math.nan
+    elif value == "back":
+        value = data[key].flip(1)
+    elif value == "float":
+        value = data[key].double()
+    elif value == "short":
+        value = data[key][:, :, :2]
+    data[key] = value
+    torch.save(data, tmp_path / "result.pt")
+    with pytest.raises(TorchcalliError, match=message) as exc:
+        Result.load(tmp_path / "result.pt")
+    assert str(tmp_path / "result.pt") in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_17_a_whole_result_still_loads(run_dir):
+    result = Result.load(run_dir / "result.pt")
+    assert result.char == "一" and not (run_dir / INCOMPLETE).exists()

@@ -37,6 +37,7 @@ __all__ = [
     "interpolation_matrix",
     "OrderBatch",
     "ONE_PIECE",
+    "check_breaks",
     "corner_breaks",
     "piece_columns",
     "piece_matrix",
@@ -156,7 +157,8 @@ def _barycentric_rows(n: int, t: Tensor) -> Tensor:
     return torch.where(on_node, hit.to(rows.dtype), rows)
 
 
-def _check_breaks(breaks: Sequence[float]) -> tuple[float, ...]:
+def check_breaks(breaks: Sequence[float]) -> tuple[float, ...]:
+    """``breaks`` as floats, refused unless they rise strictly from 0 to 1."""
     b = tuple(float(v) for v in breaks)
     if (
         len(b) < 2
@@ -195,7 +197,7 @@ def piece_matrix(
     Returns:
         (M, P N + 1) matrix; every row sums to 1.
     """
-    b = _check_breaks(breaks)
+    b = check_breaks(breaks)
     if b == ONE_PIECE:
         return interpolation_matrix(n, m, dtype=dtype, device=device)
     _check_count("order n", n, 1)
@@ -394,7 +396,7 @@ def nodes_from_median(
     if spacing == "segment":  # every segment one unit long: tau maps to segment index
         seg = torch.ones_like(seg)
     cum = torch.cat((seg.new_zeros(1), torch.cumsum(seg, dim=0)))  # (P,)
-    b = torch.tensor(_check_breaks(breaks), dtype=torch.float64)
+    b = torch.tensor(check_breaks(breaks), dtype=torch.float64)
     local = (1.0 - cgl_nodes(n)) / 2.0  # (N+1,) from 0 to 1
     tau = torch.cat([b[:1]] + [b[i] + (b[i + 1] - b[i]) * local[1:] for i in range(len(b) - 1)])
     s = tau * cum[-1]

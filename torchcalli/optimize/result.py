@@ -11,7 +11,7 @@ from torch import Tensor
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write, check_complete, load_torch
 from torchcalli.schedule import Schedule
-from torchcalli.traj import ONE_PIECE, piece_columns
+from torchcalli.traj import ONE_PIECE, check_breaks, piece_columns
 
 __all__ = ["Result"]
 
@@ -94,4 +94,63 @@ class Result:
         missing = set(cls.__dataclass_fields__) - set(data) - {"breaks"}  # older results
         if missing:
             raise TorchcalliError(f"{path} is not a torchcalli result (missing {sorted(missing)})")
+        _check_fields(data, path)
         return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})
+
+
+#: The tensors of a result file and their dimensions: a letter is a size that fields
+#: share (S strokes, K node columns, M samples, H W pixels, B problems, T iterations).
+_SHAPES = {
+    "orders": "S",
+    "nodes": "S3K",
+    "initial_nodes": "S3K",
+    "trajectory": "SM3",
+    "times": "SM",
+    "states": "SM7",
+    "reference": "SHW",
+    "initial": "SHW",
+    "optimized": "SHW",
+    "cost": "BT",
+    "problem_stroke": "B",
+    "problem_order": "B",
+}
+
+
+def _check_fields(data: dict, path) -> None:
+    """Refuse a result file whose fields have the wrong type, shape or values, in one
+    line naming the key: a damaged or hand-edited file fails here, not deep in a reader."""
+
+    def bad(key: str, why: str) -> TorchcalliError:
+        return TorchcalliError(f"{path} is not a torchcalli result: {key!r} {why}")
+
+    if not isinstance(data["char"], str) or not data["char"]:
+        raise bad("char", f"must be the character, got {data['char']!r}")
+    if not isinstance(data["metrics"], dict):
+        raise bad("metrics", f"must be a dict, got {type(data['metrics']).__name__}")
+    sizes: dict[str, int] = {}
+    for key, dims in _SHAPES.items():
+        x = data[key]
+        if not isinstance(x, Tensor):
+            raise bad(key, f"must be a tensor, got {type(x).__name__}")
+        ok = x.dim() == len(dims) and all(
+            n == int(d) if d.isdigit() else sizes.setdefault(d, n) == n
+            for d, n in zip(dims, x.shape, strict=False)
+        )
+        if not ok:
+            raise bad(key, f"has shape {tuple(x.shape)}, not ({', '.join(dims)}) as the others")
+        if key in ("orders", "problem_stroke", "problem_order") and x.is_floating_point():
+            raise bad(key, f"must hold whole numbers, got {x.dtype}")
+        if x.is_floating_point() and key != "cost" and not bool(torch.isfinite(x).all()):
+            raise bad(key, "contains NaN or infinite values")
+    if bool((data["times"].diff(dim=1) < 0).any()):
+        raise bad("times", "must not decrease along a stroke")
+    breaks = data.get("breaks", ())
+    if not isinstance(breaks, (list, tuple)) or (breaks and len(breaks) != sizes["S"]):
+        raise bad("breaks", f"must hold the breaks of each of the {sizes['S']} strokes")
+    for s, b in enumerate(breaks):
+        try:
+            check_breaks(b)
+        except (TorchcalliError, TypeError, ValueError):
+            raise bad(
+                "breaks", f"of stroke {s + 1} must rise strictly from 0 to 1, got {b!r}"
+            ) from None

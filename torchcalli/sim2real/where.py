@@ -49,6 +49,7 @@ from torchcalli.pipeline import overlay
 __all__ = [
     "PARTS",
     "Registration",
+    "MAX_ASPECT",
     "load_scan",
     "similarity_matrix",
     "resample",
@@ -68,6 +69,10 @@ _START, _BODY, _END, _TURN = range(4)
 _BLANK_FRACTION = 1e-4
 #: ... and one with more is black all over.
 _BLACK_FRACTION = 0.95
+#: A scan whose lightest part (its paper) is darker than this, of white, is ink all over.
+_DARKEST_PAPER = 0.25
+#: Largest ratio of a scan's sides: it frames the square character box.
+MAX_ASPECT = 1.02
 #: Arc-length step of the resampled stroke paths, mm.
 _PATH_STEP_MM = 0.25
 
@@ -160,17 +165,21 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 def load_scan(path: str | Path) -> np.ndarray:
     """Read a scan (PNG or JPEG, by content) as ink.
 
-    The paper level is the image's 99th gray percentile (the lightest part of a
-    scan is paper), so a grey sheet reads as ink 0; darker is more ink.
+    The scan frames the square character box, so its sides may differ by at most
+    :data:`MAX_ASPECT` (2 %): it is resampled square, and a wider one would be
+    stretched by more than the registration can tell from a real shift. The paper
+    level is the image's 99th gray percentile (the lightest part of a scan is
+    paper), so a grey sheet reads as ink 0; darker is more ink.
 
     Args:
         path: an image file cv2 can decode, whatever its extension; colour is
             converted to gray.
     Returns:
-        (H, W) float64 ink in [0, 1], 1 = full ink.
+        (H, W) float64 ink in [0, 1], 1 = full ink, H and W within 2 %.
     Raises:
-        TorchcalliError: the file is missing or undecodable, has no ink, or is
-            ink all over.
+        TorchcalliError: the file is missing or undecodable, far from square, has
+            no ink, or is ink all over (even its lightest part darker than a quarter
+            of white).
     """
     path = Path(path)
     try:
@@ -181,6 +190,12 @@ def load_scan(path: str | Path) -> np.ndarray:
         image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if image is None:
         raise TorchcalliError(f"scan {path} is not a readable PNG or JPEG image")
+    h, w = image.shape[:2]
+    if max(h, w) > MAX_ASPECT * min(h, w):
+        raise TorchcalliError(
+            f"scan {path} is {w} x {h} px: crop it to the square character box (sides within "
+            f"{100 * (MAX_ASPECT - 1):.0f} %)"
+        )
     white = np.iinfo(image.dtype).max if np.issubdtype(image.dtype, np.integer) else 1.0
     image = image.astype(np.float64) / white
     if image.ndim == 3 and image.shape[2] == 4:  # a transparent background reads as paper
@@ -190,15 +205,21 @@ def load_scan(path: str | Path) -> np.ndarray:
     if image.ndim == 3:
         image = cv2.cvtColor(image.astype(np.float32), cv2.COLOR_BGR2GRAY).astype(np.float64)
     gray = image
-    fraction = float((gray < 0.5).mean())
+    paper = float(np.percentile(gray, 99))
+    if paper < _DARKEST_PAPER:
+        raise TorchcalliError(
+            f"scan {path} is ink all over (its lightest part is {100 * paper:.0f} % of white): "
+            "not a scan of writing"
+        )
+    ink = np.clip(1.0 - gray / paper, 0.0, 1.0)
+    fraction = float((ink > 0.5).mean())
     if fraction < _BLANK_FRACTION:
-        raise TorchcalliError(f"scan {path} is blank: no ink darker than mid-gray")
+        raise TorchcalliError(f"scan {path} is blank: no ink darker than half the paper's gray")
     if fraction > _BLACK_FRACTION:
         raise TorchcalliError(
             f"scan {path} is ink all over ({100 * fraction:.0f} % dark): not a scan of writing"
         )
-    paper = float(np.percentile(gray, 99))
-    return np.clip(1.0 - gray / paper, 0.0, 1.0)
+    return ink
 
 
 # --------------------------------------------------------------------------- registration
