@@ -1,12 +1,16 @@
-"""Atomic output: a file is written whole or not at all, a run directory is marked until it is."""
+"""Files: atomic output (a file is written whole or not at all, a run directory is
+marked until it is) and the reading of a user's files, each refused in one line."""
 
 from __future__ import annotations
 
 import json
 import os
 import re
+import sys
 import tempfile
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -209,18 +213,37 @@ def atomic_dir(
     return path
 
 
+@contextmanager
+def c_stderr_silenced() -> Iterator[None]:
+    """Within it, what C libraries write to stderr is dropped (libpng's "Read Error"
+    before cv2 returns None for a damaged PNG): the caller refuses the file in one line."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+
+
 def load_torch(path: str | os.PathLike, map_location="cpu"):
     """A torch file's contents, loaded without running code from it (weights_only).
 
     A missing, corrupt or foreign file is a user error of one line. Torch's own
     advice for a failed safe load (load it unsafely) is wrong for a user's file and
-    is not repeated.
+    is not repeated, nor are its warnings while reading one (a plain pickle's
+    protocol), which would print before that line.
     """
     path = Path(path)
     if not path.is_file():
         raise TorchcalliError(f"{path} does not exist")
     try:
-        return torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # torch raises many kinds for a corrupt or foreign file
         text = str(exc)
         if "Weights only load failed" in text or "weights_only" in text:
@@ -228,6 +251,34 @@ def load_torch(path: str | os.PathLike, map_location="cpu"):
         else:
             why = first_line(exc)
         raise TorchcalliError(f"{path} is not a readable torch file: {why}") from None
+
+
+def parse_json(text: str, where: str, what: str = "not valid JSON"):
+    """``json.loads(text)``; bad JSON is a one-line user error: ``where: what (why)``.
+
+    Python's parser recurses once per level of nesting, so nesting is limited to
+    what it reads (about a thousand levels; torchcalli's own files nest 4): a
+    deeper file is refused here instead of ending in a RecursionError traceback.
+    """
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        why = str(exc)
+    except RecursionError:
+        why = "nested too deeply"
+    raise TorchcalliError(f"{where}: {what} ({why})")
+
+
+def read_json(path: str | os.PathLike, what: str = "not valid JSON"):
+    """The JSON of a user's file (:func:`parse_json`); a UTF-8 byte order mark is skipped."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise TorchcalliError(f"{path}: {what} (not UTF-8: {exc.reason})") from None
+    except OSError as exc:
+        raise TorchcalliError(f"cannot read {path}: {exc.strerror or exc}") from None
+    return parse_json(text, str(path), what)
 
 
 #: The file that marks a run directory whose job has not finished; it holds the reason.
@@ -258,10 +309,7 @@ def check_complete(run_dir: str | os.PathLike) -> None:
 
 
 def _strokes_from_json(path: Path) -> tuple[list[Tensor], Schedule | None]:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise TorchcalliError(f"{path} is not valid JSON: {exc}") from None
+    data = read_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("strokes"), list):
         raise TorchcalliError(f'{path} must hold {{"strokes": [[[x, y, z], ...], ...]}} in mm')
     if not data["strokes"]:
