@@ -44,11 +44,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchcalli.checks import check_enabled, check_ranges
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.ik import JointTrajectory
 from torchcalli.robot.program import SEGMENTS
 from torchcalli.robot.urdf import RobotModel
-from torchcalli.twin.checks import check_ranges
 
 __all__ = [
     "FRANKA_KD_NMS_RAD",
@@ -112,6 +112,10 @@ class ArmConfig:
     # tip farther than this from the program at any waypoint, mm: the arm "cannot follow"
     max_tracking_error_mm: float = 5.0
 
+    def check(self) -> None:
+        """Raise a one-line :class:`TorchcalliError` for a setting out of its range."""
+        validate(self)
+
 
 @dataclass(frozen=True, eq=False)
 class ArmRun:
@@ -158,15 +162,25 @@ def _per_joint(name: str, values: list[float] | float, n: int) -> np.ndarray:
 
 
 def validate(cfg: ArmConfig) -> None:
+    """Raise a one-line :class:`TorchcalliError` naming ``twin.arm.<field>``.
+
+    The loop rate is bounded by what the simulation can hold: Franka's loop runs at
+    1 kHz, 20 kHz is finer than any stable servo needs, and every step is one
+    pybullet step and a row of the arrays (1e12 Hz asked for terabytes).
+    """
+    check_enabled("twin.arm", cfg)
     check_ranges(
-        "arm",
+        "twin.arm",
         cfg,
         {
-            "step_hz": (0.0, math.inf, False, False, "Hz"),
-            "torque_limit_scale": (0.0, math.inf, False, False),
-            "max_tracking_error_mm": (0.0, math.inf, False, False, "mm"),
+            "position_gain": (0.0, 1e9, True, True, "Nm/rad"),
+            "velocity_gain": (0.0, 1e7, True, True, "Nm s/rad"),
+            "step_hz": (100.0, 20000.0, True, True, "Hz"),
+            "torque_limit_scale": (0.0, 1e4, False, True),
+            "max_tracking_error_mm": (0.0, 1000.0, False, True, "mm"),
             "velocity_feedforward": (0.0, 1.0, True, True, "(1: full feed-forward)"),
         },
+        lists={"position_gain": None, "velocity_gain": None},
     )
 
 

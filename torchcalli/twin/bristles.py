@@ -109,8 +109,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from torchcalli.checks import check_enabled, check_ranges
 from torchcalli.errors import TorchcalliError
-from torchcalli.twin.checks import check_enabled, check_ranges
 from torchcalli.twin.ink import Reservoir, wetness
 from torchcalli.twin.raster import Raster, StrokePath
 
@@ -197,6 +197,10 @@ class BristlesConfig:
     wetting_time_s: float = 0.004
     substep_mm: float = 0.1
 
+    def check(self) -> None:
+        """Raise a one-line :class:`TorchcalliError` for a setting out of its range."""
+        validate(self)
+
 
 # allowed range of each field: low, high, whether each end is allowed; a callable bound is
 # read from the fields before it (already checked)
@@ -228,8 +232,8 @@ def validate(cfg: BristlesConfig) -> None:
     """
     if not isinstance(cfg, BristlesConfig):
         raise TorchcalliError(f"twin.bristles must be a BristlesConfig, got {type(cfg).__name__}")
-    check_enabled("bristles", cfg)
-    check_ranges("bristles", cfg, _RANGES, integers=("hairs",))
+    check_enabled("twin.bristles", cfg)
+    check_ranges("twin.bristles", cfg, _RANGES, integers=("hairs",))
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from torchcalli.errors import TorchcalliError
+from torchcalli.checks import check_enabled, check_ranges
 
 __all__ = ["CalibrationConfig", "to_true_paper"]
 
@@ -42,22 +42,24 @@ class CalibrationConfig:
     rotation_deg: float = 0.0
 
     def check(self) -> None:
-        """Raise :class:`TorchcalliError` for an impossible setting."""
-        values = {
-            "height_mm": [self.height_mm],
-            "tilt_deg": list(self.tilt_deg),
-            "shift_mm": list(self.shift_mm),
-            "rotation_deg": [self.rotation_deg],
-        }
-        for name, vs in values.items():
-            if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vs):
-                raise TorchcalliError(f"twin.calibration.{name} must be finite numbers, got {vs}")
-        if len(self.tilt_deg) != 2 or len(self.shift_mm) != 2:
-            raise TorchcalliError("twin.calibration.tilt_deg and shift_mm need 2 numbers each")
-        if max(abs(v) for v in self.tilt_deg) >= 30:
-            raise TorchcalliError(
-                f"twin.calibration.tilt_deg must be within (-30, 30) degrees, got {self.tilt_deg}"
-            )
+        """Raise a one-line :class:`TorchcalliError` naming ``twin.calibration.<field>``.
+
+        A mislaid sheet is off by millimetres: 20 mm is most of the brush's 30 mm hair
+        (deeper, the handle would hit the paper; higher, the brush never reaches it),
+        30 mm and 45 degrees a quarter of the box and more than a hand lays a sheet wrong.
+        """
+        check_enabled("twin.calibration", self)
+        check_ranges(
+            "twin.calibration",
+            self,
+            {
+                "height_mm": (-20.0, 20.0, True, True, "mm"),
+                "tilt_deg": (-30.0, 30.0, False, False, "degrees"),
+                "shift_mm": (-30.0, 30.0, True, True, "mm"),
+                "rotation_deg": (-45.0, 45.0, True, True, "degrees"),
+            },
+            lists={"tilt_deg": 2, "shift_mm": 2},
+        )
 
 
 def to_true_paper(points: np.ndarray, cfg: CalibrationConfig, size_mm: float) -> np.ndarray:

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from torchcalli.checks import check_enabled, check_ranges
 from torchcalli.errors import TorchcalliError
-from torchcalli.twin.checks import check_ranges
 
 __all__ = ["TYPICAL_WIDTH_MM", "InkConfig", "Reservoir", "wetness", "width_factor"]
 
@@ -43,8 +43,9 @@ class InkConfig:
 
     def check(self) -> None:
         """Raise :class:`TorchcalliError` for an impossible setting."""
+        check_enabled("twin.ink", self)
         check_ranges(
-            "ink",
+            "twin.ink",
             self,
             {
                 "capacity_mm2": (0.0, math.inf, False, False, "mm^2"),

@@ -37,8 +37,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from torchcalli.checks import check_enabled, check_ranges
 from torchcalli.errors import TorchcalliError
-from torchcalli.twin.checks import check_enabled, check_ranges
 from torchcalli.twin.raster import Raster
 
 __all__ = ["PaperConfig", "apply", "grain_texture", "spread_mm", "validate"]
@@ -93,13 +93,17 @@ class PaperConfig:
     fibre_width_mm: float = 0.05
     fibre_density_per_mm2: float = 20.0
 
+    def check(self) -> None:
+        """Raise a one-line :class:`TorchcalliError` for a setting out of its range."""
+        validate(self)
+
 
 def validate(cfg: PaperConfig) -> None:
     """Raise a one-line :class:`TorchcalliError` naming ``twin.paper.<field>`` if a
     setting is out of its range (see :class:`PaperConfig`)."""
-    check_enabled("paper", cfg)
+    check_enabled("twin.paper", cfg)
     check_ranges(
-        "paper",
+        "twin.paper",
         cfg,
         {
             "wicking_mm_per_sqrt_s": (0.0, 10.0, True, True, "mm/sqrt(s)"),

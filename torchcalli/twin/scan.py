@@ -34,8 +34,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from torchcalli.checks import check_enabled, check_ranges
 from torchcalli.errors import TorchcalliError
-from torchcalli.twin.checks import check_enabled, check_ranges
 
 __all__ = ["ScanConfig", "apply", "page_matrix", "validate", "warp_page"]
 
@@ -74,44 +74,34 @@ class ScanConfig:
     ink_black: float = 18.0
     jpeg_quality: int = 0
 
-
-def _bad(name: str, value: object, allowed: str) -> TorchcalliError:
-    return TorchcalliError(f"twin.scan.{name} = {value!r} is out of range: use {allowed}")
-
-
-def _finite(v: object) -> bool:
-    return not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+    def check(self, size_mm: float | None = None) -> None:
+        """Raise a one-line :class:`TorchcalliError` for a setting out of its range."""
+        validate(self, size_mm)
 
 
 def validate(cfg: ScanConfig, size_mm: float | None = None) -> None:
     """Raise a one-line :class:`TorchcalliError` naming ``twin.scan.<field>`` if a
     setting is out of its range (see :class:`ScanConfig`); ``size_mm``, where given,
-    bounds the shift."""
-    check_enabled("scan", cfg)
+    bounds the shift (else the largest box, 1000 mm)."""
+    half = (1000.0 if size_mm is None else size_mm) / 2
+    check_enabled("twin.scan", cfg)
     check_ranges(
-        "scan",
+        "twin.scan",
         cfg,
         {
             "blur_mm": (0.0, 5.0, True, True, "mm"),
             "noise": (0.0, 64.0, True, True, "gray levels"),
             "gamma": (0.2, 5.0, True, True),
+            "shift_mm": (-half, half, True, True, "mm"),
             "rotation_deg": (-180.0, 180.0, True, True, "degrees"),
             "scale": (0.5, 2.0, True, True),
             "paper_white": (0.0, 255.0, True, True),
-            "ink_black": (0.0, 255.0, True, True),
+            "ink_black": (0.0, lambda c: c.paper_white, True, False, "(below paper_white)"),
+            "jpeg_quality": (0, 100, True, True, "(0: no JPEG)"),
         },
+        integers=("jpeg_quality",),
+        lists={"shift_mm": 2},
     )
-    if cfg.ink_black >= cfg.paper_white:
-        raise _bad("ink_black", cfg.ink_black, "[0, paper_white)")
-    seq = isinstance(cfg.shift_mm, Sequence) and not isinstance(cfg.shift_mm, str)
-    shift = list(cfg.shift_mm) if seq else None
-    if shift is None or len(shift) != 2 or not all(_finite(v) for v in shift):
-        raise _bad("shift_mm", cfg.shift_mm, "two finite numbers [x, y] mm")
-    if size_mm is not None and max(abs(v) for v in shift) > size_mm / 2:
-        raise _bad("shift_mm", cfg.shift_mm, f"[x, y] within +-{size_mm / 2:g} mm")
-    q = cfg.jpeg_quality
-    if isinstance(q, bool) or not isinstance(q, int | np.integer) or not 0 <= q <= 100:
-        raise _bad("jpeg_quality", q, "an integer in [0, 100] (0: no JPEG)")
 
 
 def page_matrix(

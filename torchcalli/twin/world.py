@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchcalli.checks import check_ranges
 from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.robot.program import APPROACH, DIP, LIFT, WRITE, paper_pose
 from torchcalli.twin import arm, bristles, calibration, ink, marks, paper, scan
@@ -59,6 +60,17 @@ class TwinConfig:
     ink: ink.InkConfig = field(default_factory=ink.InkConfig)
     paper: paper.PaperConfig = field(default_factory=paper.PaperConfig)
     scan: scan.ScanConfig = field(default_factory=scan.ScanConfig)
+
+    def check(self, size_mm: float | None = None) -> None:
+        """Every setting of the world, before any work; ``size_mm``, the run's box,
+        where known (it bounds the scan's shift)."""
+        check_ranges("twin", self, {"supersample": (1, 8, True, True)}, integers=("supersample",))
+        self.arm.check()
+        self.calibration.check()
+        self.bristles.check()
+        self.ink.check()
+        self.paper.check()
+        self.scan.check(size_mm)
 
     @property
     def enabled(self) -> list[str]:
@@ -151,9 +163,7 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
     app = to_app_config(app)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise TorchcalliError(f"seed must be a whole number >= 0, got {seed!r}")
-    if isinstance(cfg.supersample, bool) or not 1 <= int(cfg.supersample) <= 8:
-        raise TorchcalliError(f"twin.supersample must be 1 to 8, got {cfg.supersample}")
-    _check_effects(cfg, app)
+    cfg.check(float(app.canvas.size_mm))
     schedule = result.schedule
     timings = dict.fromkeys(("plan", "arm", "brush", "paper", "scan"), 0.0)
     t0 = time.perf_counter()
@@ -243,16 +253,3 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
         truth=truth,
         timings=timings,
     )
-
-
-def _check_effects(cfg: TwinConfig, app) -> None:
-    """Every effect's settings, before any work."""
-    for name in EFFECTS:
-        if not isinstance(getattr(cfg, name).enabled, bool):
-            raise TorchcalliError(f"twin.{name}.enabled must be true or false")
-    cfg.ink.check()
-    cfg.calibration.check()
-    paper.validate(cfg.paper)
-    scan.validate(cfg.scan, float(app.canvas.size_mm))
-    bristles.validate(cfg.bristles)
-    arm.validate(cfg.arm)
