@@ -430,14 +430,35 @@ def test_bad_points_and_states():
 @pytest.mark.parametrize(
     "cfg, match",
     [
-        (DynamicBrushConfig(offset_scale=-0.5), "offset_scale must be >= 0"),
-        (DynamicBrushConfig(offset_z_max=-1.0), "offset_z_max must be > 0"),
-        (DynamicBrushConfig(inertia_width=1.0), r"inertia_width must be in \[0, 1\)"),
-        (DynamicBrushConfig(inertia_drag=-0.1), "inertia_drag must be >= 0"),
-        (DynamicBrushConfig(root_ratio=-0.3), "root_ratio must be >= 0"),
-        (DynamicBrushConfig(width=[]), "width needs at least one"),
-        (DynamicBrushConfig(drag=[1.0, float("nan")]), "drag coefficient must be a finite"),
-        (SimpleBrushConfig(radius_slope=-1.0), "radius_slope must be >= 0"),
+        (
+            DynamicBrushConfig(offset_scale=-0.5),
+            r"brush\.offset_scale = -0\.5 is out of range: use \[0, 10\]",
+        ),
+        (
+            DynamicBrushConfig(offset_z_max=-1.0),
+            r"brush\.offset_z_max = -1\.0 is out of range: use \(0, 50\] mm",
+        ),
+        (
+            DynamicBrushConfig(inertia_width=1.0),
+            r"brush\.inertia_width = 1\.0 is out of range: use \[0, 1\)",
+        ),
+        (
+            DynamicBrushConfig(inertia_drag=-0.1),
+            r"brush\.inertia_drag = -0\.1 is out of range: use \[0, 1\)",
+        ),
+        (
+            DynamicBrushConfig(root_ratio=-0.3),
+            r"brush\.root_ratio = -0\.3 is out of range: use \[0, 10\]",
+        ),
+        (DynamicBrushConfig(width=[]), r"brush\.width = \[\]: use a list of one or more numbers"),
+        (
+            DynamicBrushConfig(drag=[1.0, float("nan")]),
+            r"brush\.drag = \[1\.0, nan\]: use every value a finite",
+        ),
+        (
+            SimpleBrushConfig(radius_slope=-1.0),
+            r"brush\.radius_slope = -1\.0 is out of range: use \[0, 10\]",
+        ),
     ],
 )
 def test_bad_configs(cfg, match):

@@ -67,7 +67,7 @@ def check_ranges(
             continue
         integer = name in integers
         kind = "an integer" if integer else "a finite number"
-        key = f"{prefix}.{name}"
+        key = f"{prefix}.{name}" if prefix else name
         if name in lists:
             n = lists[name]
             # an OmegaConf ListConfig is a Sequence too

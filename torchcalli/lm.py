@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from torchcalli.checks import check_ranges
 from torchcalli.errors import TorchcalliError
 
 __all__ = [
@@ -115,30 +116,33 @@ class LMConfig:
     diag_floor: float = 1e-6
 
     def __post_init__(self) -> None:
-        if int(self.max_iters) != self.max_iters or self.max_iters < 1:
-            raise TorchcalliError(f"LMConfig.max_iters={self.max_iters}: use an integer >= 1")
-        for name in ("lambda_init", "lambda_min", "lambda_max", "diag_floor"):
-            value = getattr(self, name)
-            if not value > 0 or value == float("inf"):
-                raise TorchcalliError(f"LMConfig.{name}={value}: use a finite value > 0")
-        if self.lambda_min > self.lambda_max:
-            raise TorchcalliError(
-                f"LMConfig.lambda_min={self.lambda_min} > lambda_max={self.lambda_max}: "
-                "use lambda_min <= lambda_max"
-            )
-        if not self.lambda_min <= self.lambda_init <= self.lambda_max:
-            raise TorchcalliError(
-                f"LMConfig.lambda_init={self.lambda_init} outside "
-                f"[lambda_min, lambda_max]=[{self.lambda_min}, {self.lambda_max}]"
-            )
-        if not self.lambda_up > 1 or self.lambda_up == float("inf"):
-            raise TorchcalliError(f"LMConfig.lambda_up={self.lambda_up}: use a finite value > 1")
-        if not 0 < self.lambda_down < 1:
-            raise TorchcalliError(f"LMConfig.lambda_down={self.lambda_down}: use 0 < value < 1")
-        for name in ("cost_tol", "step_tol", "grad_tol"):
-            value = getattr(self, name)
-            if not 0 <= value < float("inf"):
-                raise TorchcalliError(f"LMConfig.{name}={value}: use a finite value >= 0")
+        self.check("LMConfig")
+
+    def check(self, prefix: str = "solver") -> None:
+        """Raise a one-line :class:`TorchcalliError` naming ``<prefix>.<field>``."""
+        check_ranges(
+            prefix,
+            self,
+            {
+                "max_iters": (1, 100_000, True, True),
+                "lambda_max": (0.0, 1e30, False, True),
+                "lambda_min": (0.0, lambda c: c.lambda_max, False, True, "(up to lambda_max)"),
+                "lambda_init": (
+                    lambda c: c.lambda_min,
+                    lambda c: c.lambda_max,
+                    True,
+                    True,
+                    "([lambda_min, lambda_max])",
+                ),
+                "lambda_up": (1.0, 1e6, False, True),
+                "lambda_down": (0.0, 1.0, False, False),
+                "cost_tol": (0.0, 1.0, True, False),
+                "step_tol": (0.0, 1.0, True, False),
+                "grad_tol": (0.0, 1.0, True, False),
+                "diag_floor": (0.0, 1e6, False, True),
+            },
+            integers=("max_iters",),
+        )
 
 
 @dataclass(frozen=True)

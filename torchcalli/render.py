@@ -67,13 +67,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
 from torch import Tensor
 
 from torchcalli.canvas import Canvas
+from torchcalli.checks import check_ranges
 from torchcalli.errors import TorchcalliError, all_true
 from torchcalli.footprint import DISC, TEARDROP, Footprint
 
@@ -129,6 +130,21 @@ class SplatConfig:
     blur_mm: float = 0.25
     cutoff: float = 1e-4
 
+    def check(self) -> None:
+        """Raise a one-line :class:`TorchcalliError` naming ``splat.<field>``: a splat's
+        window is sharpness sigmas wide, so both stay small for the window to fit."""
+        check_ranges(
+            "splat",
+            self,
+            {
+                "teardrop_splats": (2, 64, True, True),
+                "sharpness": (0.0, 100.0, False, True),
+                "blur_mm": (0.0, 10.0, False, True, "mm"),
+                "cutoff": (0.0, 0.5, False, True),
+            },
+            integers=("teardrop_splats",),
+        )
+
 
 def as_splat_config(cfg: SplatConfig | Mapping | None) -> SplatConfig:
     """A checked :class:`SplatConfig` from itself, a mapping (OmegaConf) or None."""
@@ -148,14 +164,7 @@ def as_splat_config(cfg: SplatConfig | Mapping | None) -> SplatConfig:
                 f"unknown splat config key(s) {unknown}: expected some of {sorted(known)}"
             )
         cfg = SplatConfig(**items)
-    values = asdict(cfg)
-    k = values["teardrop_splats"]
-    if isinstance(k, bool) or not isinstance(k, int) or k < 2:
-        raise TorchcalliError(f"splat.teardrop_splats must be a whole number >= 2, got {k!r}")
-    for name in ("sharpness", "blur_mm", "cutoff"):
-        v = values[name]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-            raise TorchcalliError(f"splat.{name} must be a finite number > 0, got {v!r}")
+    cfg.check()
     return cfg
 
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torchcalli.checks import check_ranges
 from torchcalli.errors import TorchcalliError
 
 __all__ = ["MIN_STEP_MM", "Schedule", "ScheduleConfig", "sample_times"]
@@ -55,22 +56,17 @@ class ScheduleConfig:
     write_speed_mm_s: float = 20.0
 
     def check(self) -> None:
-        """Raise :class:`TorchcalliError` for an impossible setting."""
-        if isinstance(self.dip_every, bool) or not isinstance(self.dip_every, int):
-            raise TorchcalliError(
-                f"schedule.dip_every must be a whole number, got {self.dip_every!r}"
-            )
-        if self.dip_every < 0:
-            raise TorchcalliError(
-                f"schedule.dip_every must be >= 0 (0: dip once), got {self.dip_every}"
-            )
-        v = self.write_speed_mm_s
-        if (
-            isinstance(v, bool)
-            or not isinstance(v, (int, float))
-            or not (math.isfinite(v) and v > 0)
-        ):
-            raise TorchcalliError(f"schedule.write_speed_mm_s must be a number > 0, got {v!r}")
+        """Raise a one-line :class:`TorchcalliError` naming ``schedule.<field>``; the
+        Panda's tip moves at most 1.7 m/s (datasheet): 1000 mm/s bounds the writing."""
+        check_ranges(
+            "schedule",
+            self,
+            {
+                "dip_every": (0, 10_000, True, True, "strokes (0: dip once)"),
+                "write_speed_mm_s": (0.0, 1000.0, False, True, "mm/s"),
+            },
+            integers=("dip_every",),
+        )
 
 
 @dataclass(frozen=True)

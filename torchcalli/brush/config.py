@@ -7,12 +7,14 @@ highest power first mapping z in mm to mm. ``conf/brush/simple.yaml`` and
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from torchcalli.checks import check_ranges
 from torchcalli.errors import TorchcalliError
 
-__all__ = ["SimpleBrushConfig", "DynamicBrushConfig", "M_TO_MM", "polynomial_coeffs"]
+__all__ = ["MAX_MARK_MM", "M_TO_MM", "PRESS_MM", "DynamicBrushConfig", "SimpleBrushConfig"]
 
 #: Metres to millimetres: the paper's fits take and give metres.
 M_TO_MM = 1000.0
@@ -26,36 +28,25 @@ _DRAG_MM = [0.66453417, 1.03169]
 _OFFSET_MM = [-0.0335623343, 0.730804484, -0.211326069]
 
 
-def _finite(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise TorchcalliError(f"brush {name} must be a finite number, got {value!r}")
-    return float(value)
+#: The press depths a character is written at, mm: a light 1 mm touch to the 12 mm of
+#: optimize.z_max's default. The brush's marks must exist there and stay smaller than
+#: MAX_MARK_MM (a brush mark wider than a tenth of a metre is no brush's).
+PRESS_MM = (1.0, 12.0)
+MAX_MARK_MM = 100.0
 
 
-def _non_negative(name: str, value: object) -> float:
-    v = _finite(name, value)
-    if v < 0:
-        raise TorchcalliError(f"brush {name} must be >= 0, got {v}")
-    return v
-
-
-def _positive(name: str, value: object) -> float:
-    v = _finite(name, value)
-    if v <= 0:
-        raise TorchcalliError(f"brush {name} must be > 0, got {v}")
-    return v
-
-
-def polynomial_coeffs(name: str, coeffs: object) -> tuple[float, ...]:
-    """Finite polynomial coefficients (highest power first) as floats, or a user error."""
-    if isinstance(coeffs, (str, bytes)) or not hasattr(coeffs, "__iter__"):
+def _check_press_range(key: str, coeffs: list[float], lo: float, scale: float = 1.0) -> None:
+    """``scale * poly(coeffs)(z)`` within (lo, MAX_MARK_MM] mm at every 0.5 mm of PRESS_MM."""
+    z = np.arange(PRESS_MM[0], PRESS_MM[1] + 0.25, 0.5)
+    values = scale * np.polyval(np.asarray(coeffs, dtype=np.float64), z)
+    bad = np.flatnonzero(~((values > lo) & (values <= MAX_MARK_MM)))
+    if bad.size:
+        k = bad[0]
         raise TorchcalliError(
-            f"brush {name} must be a list of polynomial coefficients, got {coeffs!r}"
+            f"{key} = {list(coeffs)!r} gives {values[k]:.4g} mm at a press of {z[k]:g} mm: "
+            f"use one in ({lo:g}, {MAX_MARK_MM:g}] mm over presses of "
+            f"{PRESS_MM[0]:g} to {PRESS_MM[1]:g} mm"
         )
-    out = tuple(_finite(f"{name} coefficient", c) for c in coeffs)
-    if not out:
-        raise TorchcalliError(f"brush {name} needs at least one polynomial coefficient")
-    return out
 
 
 @dataclass
@@ -77,11 +68,20 @@ class SimpleBrushConfig:
     radius_intercept: float = 0.0
 
     def check(self) -> None:
-        """Raise :class:`TorchcalliError` for an impossible setting."""
+        """Raise a one-line :class:`TorchcalliError` naming ``brush.<field>``; the disc
+        (diameter 2 radius) must mark over the press range :data:`PRESS_MM`."""
         if self.kind != "simple":
             raise TorchcalliError(f"SimpleBrushConfig kind must be 'simple', got {self.kind!r}")
-        _non_negative("radius_slope", self.radius_slope)
-        _finite("radius_intercept", self.radius_intercept)
+        check_ranges(
+            "brush",
+            self,
+            {
+                "radius_slope": (0.0, 10.0, True, True, "mm/mm"),
+                "radius_intercept": (-MAX_MARK_MM, MAX_MARK_MM, True, True, "mm"),
+            },
+        )
+        line = [self.radius_slope, self.radius_intercept]
+        _check_press_range("brush radius (radius_slope z + radius_intercept)", line, 0.0, 2.0)
 
 
 @dataclass
@@ -123,18 +123,30 @@ class DynamicBrushConfig:
     initial_direction_mm: float = 1.0
 
     def check(self) -> None:
-        """Raise :class:`TorchcalliError` for an impossible setting."""
+        """Raise a one-line :class:`TorchcalliError` naming ``brush.<field>``: each a
+        finite number in its range, Width(z) a mark over the press range
+        :data:`PRESS_MM` (a width of 1e300 overflowed the solve, one below 0 painted
+        nothing), Drag(z) and Offset(z) within +-MAX_MARK_MM there."""
         if self.kind != "dynamic":
             raise TorchcalliError(f"DynamicBrushConfig kind must be 'dynamic', got {self.kind!r}")
-        polynomial_coeffs("width", self.width)
-        polynomial_coeffs("drag", self.drag)
-        polynomial_coeffs("offset", self.offset)
-        _non_negative("offset_scale", self.offset_scale)
-        _positive("offset_z_max", self.offset_z_max)
-        for name in ("inertia_width", "inertia_drag"):
-            k = _non_negative(name, getattr(self, name))
-            if k >= 1:
-                raise TorchcalliError(f"brush {name} must be in [0, 1), got {k}")
-        _non_negative("root_ratio", self.root_ratio)
-        _positive("direction_eps", self.direction_eps)
-        _non_negative("initial_direction_mm", self.initial_direction_mm)
+        poly = (-1e3, 1e3, True, True, "(coefficients, highest power first)")
+        check_ranges(
+            "brush",
+            self,
+            {
+                "width": poly,
+                "drag": poly,
+                "offset": poly,
+                "offset_scale": (0.0, 10.0, True, True),
+                "offset_z_max": (0.0, 50.0, False, True, "mm"),
+                "inertia_width": (0.0, 1.0, True, False),
+                "inertia_drag": (0.0, 1.0, True, False),
+                "root_ratio": (0.0, 10.0, True, True),
+                "direction_eps": (0.0, 1.0, False, True, "mm"),
+                "initial_direction_mm": (0.0, MAX_MARK_MM, True, True, "mm"),
+            },
+            lists={"width": None, "drag": None, "offset": None},
+        )
+        _check_press_range("brush.width", self.width, 0.0)
+        _check_press_range("brush.drag", self.drag, -MAX_MARK_MM)
+        _check_press_range("brush.offset", self.offset, -MAX_MARK_MM, self.offset_scale)

@@ -36,7 +36,7 @@ import torch
 import torch.autograd.forward_ad as fwAD
 from torch import Tensor
 
-from torchcalli.brush.config import DynamicBrushConfig, polynomial_coeffs
+from torchcalli.brush.config import DynamicBrushConfig
 from torchcalli.brush.simple import (
     STATE_SIZE,
     check_init_state,
@@ -119,9 +119,9 @@ class DynamicBrush:
     def __init__(self, config: DynamicBrushConfig | None = None) -> None:
         config = DynamicBrushConfig() if config is None else config
         config.check()
-        self.width_coeffs = polynomial_coeffs("width", config.width)
-        self.drag_coeffs = polynomial_coeffs("drag", config.drag)
-        self.offset_coeffs = polynomial_coeffs("offset", config.offset)
+        self.width_coeffs = tuple(float(c) for c in config.width)
+        self.drag_coeffs = tuple(float(c) for c in config.drag)
+        self.offset_coeffs = tuple(float(c) for c in config.offset)
         self.offset_scale = float(config.offset_scale)
         self.offset_z_max = float(config.offset_z_max)
         self.inertia_width = float(config.inertia_width)
