@@ -15,12 +15,13 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from torchcalli.brush import BRUSHES, DynamicBrushConfig, SimpleBrushConfig
 from torchcalli.canvas import Canvas
+from torchcalli.checks import check_ranges
 from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.lm import LMConfig
 from torchcalli.render import SplatConfig
 from torchcalli.robot.config import RobotConfig
 from torchcalli.schedule import ScheduleConfig
-from torchcalli.traj import MAX_ORDER, MIN_ORDER
+from torchcalli.traj import INITS, MAX_ORDER, MIN_ORDER
 
 __all__ = [
     "CanvasConfig",
@@ -42,6 +43,8 @@ __all__ = [
 #: LM settings of the main job: float32 pixel costs settle well before LMConfig's
 #: generic 1e-8 tolerances, and 40 iterations keep optimize.py char=思 near 20 s.
 CHARACTER_SOLVER = {"max_iters": 40, "cost_tol": 1e-4, "step_tol": 1e-4}
+#: optimize.dtype: the solve's floating point type.
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
 @dataclass
@@ -51,6 +54,17 @@ class CanvasConfig:
     size_mm: float = 120.0  # the paper's code: 0.12 m
     pixels: int = 128  # optimisation canvas (the paper's code)
     eval_pixels: int = 512  # evaluation and exported images
+
+    def check(self) -> None:
+        """A box of 1 mm (a single mark) to 1 m (a banner), rasters of 8 to 4096 px:
+        a box of 1e-9 mm drew nothing and one of 1e9 mm left the page mid-solve."""
+        pixels = (8, 4096, True, True, "px")
+        check_ranges(
+            "canvas",
+            self,
+            {"size_mm": (1.0, 1000.0, True, True, "mm"), "pixels": pixels, "eval_pixels": pixels},
+            integers=("pixels", "eval_pixels"),
+        )
 
     def canvas(self) -> Canvas:
         return self._raster("pixels")
@@ -118,6 +132,46 @@ class OptimizeConfig:
     # (the same trajectory: order n holds every polynomial of a lower order); false: never
     restart_from_lower: bool = True
 
+    def check(self) -> None:
+        """Raise a one-line :class:`TorchcalliError` naming ``optimize.<field>``: NaN or
+        inf weights made every problem a bad start, silently."""
+        orders = (MIN_ORDER, MAX_ORDER, True, True, "(polynomial orders)")
+        weight = (0.0, 1e3, True, True, "per mm^2")
+        samples = (2, 10_000, True, True)
+        check_ranges(
+            "optimize",
+            self,
+            {
+                "orders": orders,
+                "split_angle": (0.0, 180.0, False, True, "degrees (180: never split)"),
+                "piece_orders": orders,
+                "samples": samples,
+                "draw_samples": samples,
+                "z_max": (0.0, 50.0, False, True, "mm (a brush's hair is a few cm)"),
+                "z0": (0.0, lambda c: c.z_max, True, True, "mm (up to z_max)"),
+                "beta": weight,
+                "beta_end": weight,
+                "tether": weight,
+                "refine_pixels": (0, 1024, True, True, "px (0: one resolution)"),
+            },
+            integers=("orders", "piece_orders", "samples", "draw_samples", "refine_pixels"),
+            lists={"orders": None, "piece_orders": None},
+        )
+        for name in ("orders", "piece_orders"):
+            if len(set(getattr(self, name))) != len(getattr(self, name)):
+                raise TorchcalliError(
+                    f"optimize.{name} {list(getattr(self, name))} has repeated orders"
+                )
+        if self.init not in INITS:
+            raise TorchcalliError(
+                f"optimize.init must be one of {sorted(INITS)}, got {self.init!r}: median (the "
+                "default) or w20 (the nodes as the authors' code placed them)"
+            )
+        if self.dtype not in DTYPES:
+            raise TorchcalliError(
+                f"optimize.dtype must be one of {sorted(DTYPES)}, got {self.dtype!r}"
+            )
+
 
 @dataclass
 class Sim2RealConfig:
@@ -152,6 +206,23 @@ class AppConfig:
     def __post_init__(self) -> None:
         self.brush = _brush_config(self.brush)
 
+    def check(self) -> None:
+        """Every setting of the main job, before any work (one line naming the key)."""
+        check_ranges("", self, {"seed": (0, 2**32 - 1, True, True)}, integers=("seed",))
+        self.canvas.check()
+        self.optimize.check()
+        r = self.optimize.refine_pixels
+        if r and not self.canvas.pixels < r:
+            raise TorchcalliError(
+                f"optimize.refine_pixels = {r}: use 0 (one resolution) or a canvas "
+                f"finer than canvas.pixels = {self.canvas.pixels}, at most 1024"
+            )
+        self.schedule.check()
+        self.solver.check("solver")
+        self.splat.check()
+        self.brush.check()
+        self.robot.check()  # sim2real.effects: read and checked by optimize.setup
+
 
 @dataclass
 class SimulateConfig:
@@ -171,6 +242,13 @@ class SimulateConfig:
     splat: SplatConfig = field(default_factory=SplatConfig)
     brush: Any = MISSING  # the brush group: brush=dynamic or brush=simple
 
+    def check(self) -> None:
+        """Every numeric setting, before the trajectory is read."""
+        self.schedule.check()
+        self.canvas.check()
+        self.splat.check()
+        _brush_config(self.brush).check()
+
 
 @dataclass
 class CalibrateConfig:
@@ -189,6 +267,9 @@ class RobotJobConfig:
 
     run_dir: str | None = None  # the run directory of scripts/optimize.py
     robot: RobotConfig = field(default_factory=RobotConfig)  # the robot group
+
+    def check(self) -> None:
+        self.robot.check()
 
 
 def _brush_config(brush: Any):

@@ -126,6 +126,10 @@ def load_run(run_dir: str | Path):
             raise TorchcalliError(
                 f"{saved}: {exc} (a run of another torchcalli version?)"
             ) from None
+        try:
+            app.check()  # checked as a new run's settings are: a bad one is the file's
+        except TorchcalliError as exc:
+            raise TorchcalliError(f"{saved}: {exc}") from None
     else:
         app = to_app_config({"brush": {"kind": result.metrics.get("brush", "dynamic")}})
     return result, app

@@ -17,6 +17,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from torchcalli.checks import check_ranges
 from torchcalli.errors import TorchcalliError, first_line
 
 __all__ = [
@@ -37,6 +38,9 @@ __all__ = [
 PANDA_HOME_RAD = [0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4]
 #: Franka Emika Panda datasheet, joint velocity limits dq_max (rad/s).
 PANDA_VELOCITY_LIMIT_RAD_S = [2.1750, 2.1750, 2.1750, 2.1750, 2.6100, 2.6100, 2.6100]
+#: mm, bound on every position in the base frame: the Panda reaches 855 mm.
+WORKSPACE_MM = 2000.0
+TAU = 2 * math.pi
 
 
 @dataclass
@@ -53,6 +57,21 @@ class PaperConfig:
     size_mm: float = 120.0  # character box side (the paper's code: 0.12 m)
     margin_mm: float = 30.0  # sheet drawn around the box in the scene
 
+    def check(self, prefix: str = "robot.paper") -> None:
+        """Within the Panda's workspace: it reaches 855 mm, 2000 mm bounds every pose."""
+        angle = (-TAU, TAU, True, True, "rad")
+        check_ranges(
+            prefix,
+            self,
+            {
+                "xyz_mm": (-WORKSPACE_MM, WORKSPACE_MM, True, True, "mm"),
+                "rpy_rad": angle,
+                "size_mm": (1.0, 1000.0, True, True, "mm"),
+                "margin_mm": (0.0, 1000.0, True, True, "mm"),
+            },
+            lists={"xyz_mm": 3, "rpy_rad": 3},
+        )
+
 
 @dataclass
 class BrushConfig:
@@ -63,6 +82,19 @@ class BrushConfig:
     radius_mm: float = 5.0  # handle radius; scene and finger opening
     yaw_rad: float = 0.0  # hand turn about the vertical; 0 = hand x along base +x (ready pose)
 
+    def check(self, prefix: str = "robot.brush") -> None:
+        """A hand-held brush: at most a metre of handle, 200 mm of hair."""
+        check_ranges(
+            prefix,
+            self,
+            {
+                "length_mm": (0.0, 1000.0, False, True, "mm"),
+                "hair_length_mm": (0.0, 200.0, False, True, "mm"),
+                "radius_mm": (0.0, 100.0, False, True, "mm"),
+                "yaw_rad": (-TAU, TAU, True, True, "rad"),
+            },
+        )
+
 
 @dataclass
 class InkStoneConfig:
@@ -71,6 +103,19 @@ class InkStoneConfig:
     center_mm: list[float] = field(default_factory=lambda: [190.0, 60.0])  # paper (x, y)
     surface_z_mm: float = -10.0  # paper z of the ink surface; < 0: above the paper
     radius_mm: float = 40.0
+
+    def check(self, prefix: str = "robot.ink_stone") -> None:
+        """On the table, within the Panda's workspace."""
+        check_ranges(
+            prefix,
+            self,
+            {
+                "center_mm": (-WORKSPACE_MM, WORKSPACE_MM, True, True, "mm"),
+                "surface_z_mm": (-500.0, 500.0, True, True, "mm"),
+                "radius_mm": (0.0, 500.0, False, True, "mm"),
+            },
+            lists={"center_mm": 2},
+        )
 
 
 @dataclass
@@ -91,6 +136,23 @@ class DipConfig:
     extent_last: float = 0.3
     start_angle_rad: float = 0.0  # first direction, in the paper frame (0 = paper +x)
 
+    def check(self, prefix: str = "robot.dip") -> None:
+        """Depths within the brush's hair, extents fractions of the stone's radius."""
+        check_ranges(
+            prefix,
+            self,
+            {
+                "press_depth_mm": (0.0, 50.0, True, True, "mm"),
+                "press_dwell_s": (0.0, 60.0, True, True, "s"),
+                "wipe_depth_mm": (0.0, 50.0, True, True, "mm"),
+                "directions": (1, 64, True, True),
+                "extent_first": (0.0, 1.0, False, True, "of the stone's radius"),
+                "extent_last": (0.0, 1.0, False, True, "of the stone's radius"),
+                "start_angle_rad": (-TAU, TAU, True, True, "rad"),
+            },
+            integers=("directions",),
+        )
+
 
 @dataclass
 class MotionConfig:
@@ -101,6 +163,21 @@ class MotionConfig:
     dip_speed_mm_s: float = 20.0
     safe_height_mm: float = 30.0  # above the paper (and above the ink surface)
     step_mm: float = 2.0  # waypoint spacing on straight moves
+
+    def check(self, prefix: str = "robot.motion") -> None:
+        """Speeds below the Panda's 1.7 m/s Cartesian limit (datasheet)."""
+        speed = (0.0, 1700.0, False, True, "mm/s")
+        check_ranges(
+            prefix,
+            self,
+            {
+                "transit_speed_mm_s": speed,
+                "approach_speed_mm_s": speed,
+                "dip_speed_mm_s": speed,
+                "safe_height_mm": (0.0, 500.0, False, True, "mm"),
+                "step_mm": (0.0, 100.0, False, True, "mm"),
+            },
+        )
 
 
 @dataclass
@@ -120,6 +197,28 @@ class IKConfig:
     velocity_margin: float = 0.9  # retime segments to at most this fraction of the limits
     max_joint_step_rad: float = 0.1  # larger change between waypoints: a branch flip
 
+    def check(self, prefix: str = "robot.ik") -> None:
+        """Tolerances and steps of the damped least-squares solver."""
+        check_ranges(
+            prefix,
+            self,
+            {
+                "max_iterations": (1, 100_000, True, True),
+                "position_tol_mm": (0.0, 10.0, False, True, "mm"),
+                "orientation_tol_rad": (0.0, 1.0, False, True, "rad"),
+                "posture_tol_rad": (0.0, 1.0, False, True, "rad"),
+                "max_position_error_mm": (0.0, 100.0, False, True, "mm"),
+                "max_orientation_error_deg": (0.0, 180.0, False, True, "degrees"),
+                "damping": (0.0, 1e3, False, True),
+                "posture_gain": (0.0, 10.0, True, True),
+                "max_step_rad": (0.0, math.pi, False, True, "rad"),
+                "chunk": (1, 1_000_000, True, True),
+                "velocity_margin": (0.0, 1.0, False, True),
+                "max_joint_step_rad": (0.0, math.pi, False, True, "rad"),
+            },
+            integers=("max_iterations", "chunk"),
+        )
+
 
 @dataclass
 class ExportConfig:
@@ -128,6 +227,11 @@ class ExportConfig:
     scene: bool = True  # scene.glb
     scene_poses: int = 4  # robot poses drawn along the path
     meshes: str = "visual"  # "visual" or "collision" link meshes
+
+    def check(self, prefix: str = "robot.export") -> None:
+        check_ranges(
+            prefix, self, {"scene_poses": (0, 1000, True, True)}, integers=("scene_poses",)
+        )
 
 
 @dataclass
@@ -152,6 +256,27 @@ class RobotConfig:
     motion: MotionConfig = field(default_factory=MotionConfig)
     ik: IKConfig = field(default_factory=IKConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
+
+    def check(self, prefix: str = "robot") -> None:
+        """Raise a one-line :class:`TorchcalliError` naming ``robot.<group>.<field>``
+        for a setting out of its range, before any planning."""
+        angle = (-TAU, TAU, True, True, "rad")
+        check_ranges(
+            prefix,
+            self,
+            {
+                "home_rad": angle,
+                "joint_lower_rad": angle,
+                "joint_upper_rad": angle,
+                "velocity_limit_rad_s": (0.0, 100.0, False, True, "rad/s"),
+            },
+            lists=dict.fromkeys(
+                ("home_rad", "joint_lower_rad", "joint_upper_rad", "velocity_limit_rad_s")
+            ),
+            optional=("joint_lower_rad", "joint_upper_rad", "velocity_limit_rad_s"),
+        )
+        for group in ("paper", "brush", "ink_stone", "dip", "motion", "ik", "export"):
+            getattr(self, group).check(f"{prefix}.{group}")
 
 
 def as_robot_config(cfg: RobotConfig | Mapping | None) -> RobotConfig:

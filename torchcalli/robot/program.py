@@ -195,33 +195,6 @@ class _Waypoints:
             )
 
 
-def _check(cfg: RobotConfig) -> None:
-    m, d, stone = cfg.motion, cfg.dip, cfg.ink_stone
-    positive = {
-        "motion.transit_speed_mm_s": m.transit_speed_mm_s,
-        "motion.approach_speed_mm_s": m.approach_speed_mm_s,
-        "motion.dip_speed_mm_s": m.dip_speed_mm_s,
-        "motion.safe_height_mm": m.safe_height_mm,
-        "motion.step_mm": m.step_mm,
-        "ink_stone.radius_mm": stone.radius_mm,
-    }
-    for name, value in positive.items():
-        if not (math.isfinite(value) and value > 0):
-            raise TorchcalliError(f"robot.{name} must be a finite number > 0, got {value}")
-    if len(stone.center_mm) != 2:
-        raise TorchcalliError(f"robot.ink_stone.center_mm needs (x, y), got {stone.center_mm}")
-    if d.directions < 1 or d.press_dwell_s < 0:
-        raise TorchcalliError(
-            "robot.dip: directions must be >= 1 and press_dwell_s >= 0, "
-            f"got {d.directions}, {d.press_dwell_s}"
-        )
-    if not (0 < d.extent_last <= 1 and 0 < d.extent_first <= 1):
-        raise TorchcalliError(
-            "robot.dip.extent_first and extent_last are fractions of the stone's radius in "
-            f"(0, 1], got {d.extent_first} and {d.extent_last}"
-        )
-
-
 def _check_strokes(trajectory: list[Tensor] | Tensor) -> list[Tensor]:
     if isinstance(trajectory, Tensor) and trajectory.ndim == 3:
         trajectory = list(trajectory.unbind(0))
@@ -295,7 +268,7 @@ def build_program(
         ``motion.step_mm`` at their own speeds.
     """
     strokes = _check_strokes(trajectory)
-    _check(cfg)
+    cfg.check()
     schedule = Schedule.build(len(strokes)) if schedule is None else schedule
     schedule.check_strokes(len(strokes))
     pose = paper_pose(cfg.paper)
