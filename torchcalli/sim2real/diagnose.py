@@ -29,6 +29,7 @@ from torch import Tensor
 
 from torchcalli import lm
 from torchcalli.canvas import Canvas
+from torchcalli.checks import check_ranges
 from torchcalli.errors import TorchcalliError
 from torchcalli.optimize import iou
 from torchcalli.sim2real.catalog import CATALOG
@@ -87,27 +88,33 @@ class DiagnoseConfig:
     candidates: list[str] = field(default_factory=list)
     max_iters: int = 15
 
-    def check(self) -> None:
-        """Raise :class:`TorchcalliError` for an impossible setting."""
-        if not 32 <= self.pixels <= 1024:
-            raise TorchcalliError(f"diagnose.pixels must be 32 to 1024, got {self.pixels}")
-        if self.folds < 2:
-            raise TorchcalliError(f"diagnose.folds must be >= 2, got {self.folds}")
-        for name in ("min_shrink", "min_gain", "none_iou"):
-            if not 0 <= getattr(self, name) < 1:
-                raise TorchcalliError(
-                    f"diagnose.{name} must be in [0, 1), got {getattr(self, name)}"
-                )
-        if self.close_call < 1:
-            raise TorchcalliError(f"diagnose.close_call must be >= 1, got {self.close_call}")
-        if self.region_mm <= 0 or self.param_penalty < 0 or self.prior < 0 or self.max_iters < 1:
-            raise TorchcalliError(
-                "diagnose.region_mm must be > 0, param_penalty and prior >= 0, max_iters >= 1"
-            )
+    def check(self, prefix: str = "diagnose") -> None:
+        """Raise a one-line :class:`TorchcalliError` naming ``diagnose.<field>``; a
+        stroke's region reaches at most 20 mm past its ink (a sixth of the default box:
+        inf overflowed the dilation), the weights and counts stay modest."""
+        fraction = (0.0, 1.0, True, False)
+        check_ranges(
+            prefix,
+            self,
+            {
+                "pixels": (32, 1024, True, True, "px"),
+                "folds": (2, 64, True, True),
+                "region_mm": (0.0, 20.0, False, True, "mm"),
+                "min_shrink": fraction,
+                "min_gain": fraction,
+                "param_penalty": (0.0, 10.0, True, True),
+                "max_effects": (1, len(CATALOG), True, True),
+                "none_iou": fraction,
+                "close_call": (1.0, 100.0, True, True, "(1: never)"),
+                "prior": (0.0, 100.0, True, True),
+                "max_iters": (1, 1000, True, True),
+            },
+            integers=("pixels", "folds", "max_effects", "max_iters"),
+        )
         unknown = sorted(set(self.candidates) - set(CATALOG))
         if unknown:
             raise TorchcalliError(
-                f"diagnose.candidates: unknown effect {unknown[0]!r}; the catalog has "
+                f"{prefix}.candidates: unknown effect {unknown[0]!r}; the catalog has "
                 f"{', '.join(CATALOG)}"
             )
 

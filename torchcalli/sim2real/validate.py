@@ -21,6 +21,7 @@ import torch
 
 from torchcalli.canvas import Canvas
 from torchcalli.chars import embedded_characters, load_character
+from torchcalli.checks import check_ranges
 from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
 from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
@@ -28,6 +29,7 @@ from torchcalli.optimize import composite, iou, optimize_loaded, setup
 from torchcalli.sim2real import where
 from torchcalli.sim2real.diagnose import NONE, UNEXPLAINED, DiagnoseConfig
 from torchcalli.sim2real.run import diagnose, observed_ink
+from torchcalli.traj import MAX_ORDER, MIN_ORDER
 from torchcalli.twin import TwinConfig, write_twin
 
 __all__ = ["EXPECTED", "TUNED", "ValidateConfig", "draw_world", "summarise", "trial"]
@@ -64,14 +66,26 @@ class ValidateConfig:
     max_iters: int = 20
 
     def check(self) -> None:
-        if self.trials < 1:
-            raise TorchcalliError(f"trials must be >= 1, got {self.trials}")
+        """Raise a one-line :class:`TorchcalliError` naming ``validate.<field>``."""
+        check_ranges(
+            "validate",
+            self,
+            {
+                "trials": (1, 10_000, True, True),
+                "seed": (0, 2**32 - 1, True, True),
+                "max_strokes": (1, 64, True, True),
+                "orders": (MIN_ORDER, MAX_ORDER, True, True, "(polynomial orders)"),
+                "max_iters": (1, 1000, True, True),
+            },
+            integers=("trials", "seed", "max_strokes", "orders", "max_iters"),
+            lists={"orders": None},
+        )
         unknown = sorted(set(self.effects) - set(EXPECTED))
         if unknown:
             raise TorchcalliError(
                 f"unknown twin effect {unknown[0]!r}: use some of {', '.join(EXPECTED)}"
             )
-        self.diagnose.check()
+        self.diagnose.check("validate.diagnose")
 
 
 def draw_world(effect: str, rng: np.random.Generator) -> tuple[TwinConfig, dict]:

@@ -21,7 +21,6 @@ in the diagnosis, where every (hypothesis, fold) problem has its own values).
 from __future__ import annotations
 
 import importlib
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -29,6 +28,7 @@ from typing import ClassVar
 import torch
 from torch import Tensor
 
+from torchcalli.checks import is_number
 from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.footprint import Footprint
 from torchcalli.robot.config import RobotConfig
@@ -194,12 +194,12 @@ def fitted_effects(spec) -> list[tuple[Effect, Tensor]]:
         values = []
         for p in effect.params:
             v = params.get(p.name, p.identity)
-            try:
-                ok = not isinstance(v, bool) and math.isfinite(float(v))
-            except (TypeError, ValueError, OverflowError):
-                ok = False
-            if not ok:
-                raise TorchcalliError(f"effect {effect.name}.{p.name} must be a number, got {v!r}")
+            # a quoted "0.3", or 1e308 (YAML 1.1 reads a float without a dot as a string)
+            if not is_number(v):
+                raise TorchcalliError(
+                    f"effect {effect.name}.{p.name} must be a number, got {v!r}: write it "
+                    "unquoted, with a decimal point (1.0e+3)"
+                )
             if not p.lower <= v <= p.upper:
                 raise TorchcalliError(
                     f"effect {effect.name}.{p.name} = {v} is outside [{p.lower}, {p.upper}]"
@@ -222,7 +222,10 @@ def load_effects(path: str | Path) -> list[tuple[Effect, Tensor]]:
         raise TorchcalliError(f"{path} is not valid YAML: {first_line(exc)}") from None
     if not isinstance(data, dict) or "effects" not in data:
         raise TorchcalliError(f"{path} must hold 'effects: [{{name: ..., params: {{...}}}}]'")
-    return fitted_effects(data["effects"] or [])
+    try:
+        return fitted_effects(data["effects"] or [])
+    except TorchcalliError as exc:  # name the file
+        raise TorchcalliError(f"{path}: {exc}") from None
 
 
 def save_effects(effects: list[tuple[Effect, Tensor]]) -> str:
