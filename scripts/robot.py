@@ -27,6 +27,7 @@ from omegaconf import DictConfig
 from torchcalli.config import register_configs
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import check_complete, load_torch
+from torchcalli.robot.config import as_robot_config
 from torchcalli.robot.export import format_summary, write_robot_outputs
 from torchcalli.schedule import Schedule
 
@@ -59,6 +60,7 @@ def load_result(run_dir: Path) -> dict:
 def main(cfg: DictConfig) -> None:
     if not cfg.run_dir:
         raise TorchcalliError("run_dir is missing: python scripts/robot.py run_dir=DIR")
+    as_robot_config(cfg.robot).check()  # every setting before the run is read
     run_dir = Path(to_absolute_path(str(cfg.run_dir)))
     result = load_result(run_dir)
     metrics = result.get("metrics") if isinstance(result.get("metrics"), dict) else {}

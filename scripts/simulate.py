@@ -17,8 +17,6 @@ from torchcalli.cli import prepare_argv, run_hydra, user_errors
 
 prepare_argv(keys=(), conf_dir=Path(__file__).resolve().parents[1] / "conf")  # brush=foo refused
 
-import math
-
 import hydra
 import numpy as np
 import torch
@@ -29,7 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchcalli.config import CanvasConfig, register_configs, resolve_device
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write_bytes, load_trajectory
-from torchcalli.render import SplatConfig
+from torchcalli.render import as_splat_config
 from torchcalli.schedule import Schedule, ScheduleConfig
 from torchcalli.simulate import as_brush, simulate
 
@@ -63,18 +61,18 @@ def main(cfg: DictConfig) -> None:
         raise TorchcalliError(f"out is a directory: {out}")
     device = resolve_device(str(cfg.device))
     canvas_cfg = CanvasConfig(**OmegaConf.to_container(cfg.canvas, resolve=True))
-    if not (isinstance(canvas_cfg.size_mm, (int, float)) and math.isfinite(canvas_cfg.size_mm)):
-        raise TorchcalliError(f"canvas.size_mm must be a finite number, got {canvas_cfg.size_mm}")
+    canvas_cfg.check()
     canvas = canvas_cfg.canvas()
-    splat = SplatConfig(**OmegaConf.to_container(cfg.splat, resolve=True))
+    splat = as_splat_config(OmegaConf.to_container(cfg.splat, resolve=True))
     brush = as_brush(cfg.brush)
+    schedule_cfg = ScheduleConfig(**OmegaConf.to_container(cfg.schedule, resolve=True))
+    schedule_cfg.check()  # every setting before the trajectory is read
     traj, schedule = load_trajectory(source)
     traj = traj.to(device) if isinstance(traj, torch.Tensor) else [t.to(device) for t in traj]
     overridden = any(
         o.lstrip("+~").startswith("schedule") for o in HydraConfig.get().overrides.task
     )
     if schedule is None or overridden:
-        schedule_cfg = ScheduleConfig(**OmegaConf.to_container(cfg.schedule, resolve=True))
         schedule = Schedule.build(len(traj), schedule_cfg)
     schedule.check_strokes(len(traj))
     with torch.no_grad():

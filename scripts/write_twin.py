@@ -78,6 +78,7 @@ def main(cfg: DictConfig) -> None:
         raise TorchcalliError("run_dir is missing: python scripts/write_twin.py run_dir=DIR")
     run_dir = Path(to_absolute_path(str(cfg.run_dir)))
     twin = as_twin_config(cfg.twin)
+    twin.check()  # before the run is read; the scan's shift again against its box
     result, app = load_run(run_dir)
     plan = None
     program = run_dir / "robot" / "program.npz"

@@ -160,7 +160,7 @@ def test_chars_forms(tmp_path, monkeypatch):
         (["chars=一鬱"], "鬱"),
         (["chars=一", "ray.address=127.0.0.1:1"], "does not answer"),
         (["chars=/nonexistent/chars.txt"], "does not exist"),
-        (["chars=一", "batch_size=0"], "batch_size and shard_size must be >= 1"),
+        (["chars=一", "batch_size=0"], "batch_size = 0 is out of range: use [1, 1024]"),
         (["char=思"], "char is a setting of scripts/optimize.py, not of this job (the characters"),
     ],
 )

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from torchcalli.brush.config import M_TO_MM, DynamicBrushConfig
+from torchcalli.brush.config import M_TO_MM, MAX_MARK_MM, DynamicBrushConfig
 from torchcalli.errors import TorchcalliError
 
 __all__ = ["Calibration", "load_measurements", "fit_brush", "metres_to_mm"]
@@ -143,6 +143,13 @@ def fit_brush(table: np.ndarray) -> Calibration:
                 f"measurement row {row}: {name} {table[row - 1, col]:g} mm is negative; "
                 "widths and drags are sizes of the mark"
             )
+    huge = np.argwhere(np.abs(table[:, 1:]) > MAX_MARK_MM)
+    if huge.size:  # 1e300 fitted a brush that overflowed the solve
+        row, col = huge[0]
+        raise TorchcalliError(
+            f"measurement row {row + 1}: {list(DEGREES)[col]} {table[row, col + 1]:g} mm is "
+            f"beyond {MAX_MARK_MM:g} mm, no brush's mark: the columns are mm"
+        )
     if np.unique(z_m).size < 3:
         raise TorchcalliError(
             f"fitting the Offset parabola needs measurements at 3 or more depths, "
@@ -160,4 +167,9 @@ def fit_brush(table: np.ndarray) -> Calibration:
             f"the fitted Width falls with press depth (slope {fits['width'][0]:g} mm/mm): "
             "a brush pressed deeper makes wider marks; check the table's columns"
         )
-    return Calibration(rows=int(table.shape[0]), **fits)
+    calibration = Calibration(rows=int(table.shape[0]), **fits)
+    try:  # the brush it writes must pass the checks brush=calibrated will meet
+        calibration.to_config().check()
+    except TorchcalliError as exc:
+        raise TorchcalliError(f"the fitted brush is refused: {exc}") from None
+    return calibration

@@ -38,6 +38,7 @@ from torchcalli.chars import (
     load_character,
     parse_name,
 )
+from torchcalli.checks import check_ranges
 from torchcalli.config import AppConfig
 from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.io import atomic_write, atomic_write_text
@@ -77,6 +78,23 @@ class DatasetJobConfig(AppConfig):
     progress: bool = True  # a progress bar with the rate and the time left, on stderr
     ray: RayConfig = field(default_factory=RayConfig)
     tensorboard: bool = False
+
+    def check(self) -> None:
+        """The main job's settings and this job's, before any work."""
+        super().check()
+        check_ranges(
+            "",
+            self,
+            {"batch_size": (1, 1024, True, True), "shard_size": (1, 1_000_000, True, True)},
+            integers=("batch_size", "shard_size"),
+        )
+        check_ranges(
+            "ray",
+            self.ray,
+            {"num_cpus": (1, 100_000, True, True), "gpus_per_task": (0.0, 64.0, True, True)},
+            integers=("num_cpus",),
+            optional=("num_cpus", "gpus_per_task"),
+        )
 
 
 # --------------------------------------------------------------------------- characters
@@ -303,11 +321,10 @@ def _start_ray(cfg: RayConfig):
 
 def build(job: DatasetJobConfig) -> dict:
     """Optimise every character of ``job.chars`` into ``job.out``; returns a summary."""
-    if job.batch_size < 1 or job.shard_size < 1:
-        raise TorchcalliError("batch_size and shard_size must be >= 1")
+    job.check()  # every setting before any work
     from torchcalli.optimize import setup
 
-    setup(job)  # every setting checked before any work
+    setup(job)
     out = Path(job.out)
     chars = resolve_chars(job.chars, job.data.source)
     settings = _settings(job, chars)
