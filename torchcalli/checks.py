@@ -31,7 +31,7 @@ NUMBER = (int, float, np.integer, np.floating)
 def is_number(v: object, integer: bool = False) -> bool:
     """A finite int or float (an int where ``integer``), never a bool or a string."""
     ok = isinstance(v, INTEGER if integer else NUMBER) and not isinstance(v, bool | np.bool_)
-    return ok and math.isfinite(v)
+    return ok and (isinstance(v, INTEGER) or math.isfinite(v))  # a huge int: no float
 
 
 def check_enabled(prefix: str, cfg: Any) -> None:
