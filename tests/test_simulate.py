@@ -322,7 +322,7 @@ def test_script_without_dipping_carries_the_state(tmp_path, monkeypatch, capsys)
         ("char.json", None, ["out=blocker/x.png"], "cannot write"),
         ("char.json", None, ["out=x.jpg"], "out must be a .png"),
         ("char.json", None, ["out=x.png", "splat.cutoff=0"], "splat.cutoff"),
-        ("char.json", None, ["out=x.png", "canvas.pixels=0"], "canvas pixels"),
+        ("char.json", None, ["out=x.png", "canvas.pixels=0"], "canvas.pixels = 0 is out of range"),
     ],
 )
 def test_script_bad_inputs_exit_2(tmp_path, monkeypatch, capsys, name, content, args, message):
