@@ -20,7 +20,9 @@ from dataclasses import dataclass, field
 from torchcalli.errors import TorchcalliError, first_line
 
 __all__ = [
+    "PANDA_ACCELERATION_LIMIT_RAD_S2",
     "PANDA_HOME_RAD",
+    "PANDA_JERK_LIMIT_RAD_S3",
     "PANDA_VELOCITY_LIMIT_RAD_S",
     "BrushConfig",
     "DipConfig",
@@ -30,13 +32,19 @@ __all__ = [
     "MotionConfig",
     "PaperConfig",
     "RobotConfig",
+    "StreamConfig",
     "as_robot_config",
+    "check_stream_config",
 ]
 
 #: Franka's "ready" pose (franka_ros / MoveIt): hand pointing straight down.
 PANDA_HOME_RAD = [0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4]
 #: Franka Emika Panda datasheet, joint velocity limits dq_max (rad/s).
 PANDA_VELOCITY_LIMIT_RAD_S = [2.1750, 2.1750, 2.1750, 2.1750, 2.6100, 2.6100, 2.6100]
+#: The same datasheet, joint acceleration limits ddq_max (rad/s^2).
+PANDA_ACCELERATION_LIMIT_RAD_S2 = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0]
+#: The same datasheet, joint jerk limits dddq_max (rad/s^3).
+PANDA_JERK_LIMIT_RAD_S3 = [7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0]
 
 
 @dataclass
@@ -122,6 +130,21 @@ class IKConfig:
 
 
 @dataclass
+class StreamConfig:
+    """The 1 kHz joint stream: timing under the joint limits, and the checks it must pass."""
+
+    rate_hz: float = 1000.0  # libfranka's control rate
+    limit_fraction: float = 0.9  # every sample within this fraction of each joint limit
+    plan_fraction: float = 0.75  # toppra and ruckig plan to this fraction; the rest is slack
+    smoothing_s: float = 0.03  # box filter on the path speed: continuous acceleration
+    # the tip (FK of the stream) off the waypoints' polyline while writing: the spline
+    # through a stroke's samples leaves their chords by up to 0.3 mm at 思's sharp 3-D corners
+    path_tolerance_mm: float = 0.5
+    clearance_mm: float = 5.0  # transits: arm and brush this far from table, stone, the arm
+    knot_step_s: float = 0.05  # ROS waypoints along transits and dwells, s apart
+
+
+@dataclass
 class ExportConfig:
     """What ``write_robot_outputs`` writes besides the joint trajectory."""
 
@@ -145,12 +168,17 @@ class RobotConfig:
     velocity_limit_rad_s: list[float] | None = field(
         default_factory=lambda: list(PANDA_VELOCITY_LIMIT_RAD_S)
     )  # None: the URDF's <limit velocity>
+    acceleration_limit_rad_s2: list[float] = field(
+        default_factory=lambda: list(PANDA_ACCELERATION_LIMIT_RAD_S2)
+    )
+    jerk_limit_rad_s3: list[float] = field(default_factory=lambda: list(PANDA_JERK_LIMIT_RAD_S3))
     paper: PaperConfig = field(default_factory=PaperConfig)
     brush: BrushConfig = field(default_factory=BrushConfig)
     ink_stone: InkStoneConfig = field(default_factory=InkStoneConfig)
     dip: DipConfig = field(default_factory=DipConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
     ik: IKConfig = field(default_factory=IKConfig)
+    stream: StreamConfig = field(default_factory=StreamConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
 
 
@@ -173,3 +201,24 @@ def as_robot_config(cfg: RobotConfig | Mapping | None) -> RobotConfig:
     except OmegaConfBaseException as exc:
         msg = first_line(exc)
         raise TorchcalliError(f"bad robot config: {msg}") from None
+
+
+def check_stream_config(cfg: RobotConfig) -> None:
+    """The stream's settings and the acceleration and jerk limits, else a one-line error."""
+    st = cfg.stream
+    ranges = {
+        "stream.rate_hz": (st.rate_hz, 0.0, math.inf),
+        "stream.limit_fraction": (st.limit_fraction, 0.0, 1.0),
+        "stream.plan_fraction": (st.plan_fraction, 0.0, st.limit_fraction),
+        "stream.smoothing_s": (st.smoothing_s, 0.0, math.inf),
+        "stream.path_tolerance_mm": (st.path_tolerance_mm, 0.0, math.inf),
+        "stream.clearance_mm": (st.clearance_mm, 0.0, math.inf),
+        "stream.knot_step_s": (st.knot_step_s, 0.0, math.inf),
+    }
+    for name, (value, lo, hi) in ranges.items():
+        if not (math.isfinite(value) and lo < value <= hi):
+            raise TorchcalliError(f"robot.{name} must be in ({lo:g}, {hi:g}], got {value}")
+    for name in ("acceleration_limit_rad_s2", "jerk_limit_rad_s3"):
+        values = [float(v) for v in getattr(cfg, name)]
+        if not all(math.isfinite(v) and v > 0 for v in values):
+            raise TorchcalliError(f"robot.{name} must be > 0 for every joint, got {values}")
