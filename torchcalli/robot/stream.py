@@ -1,0 +1,424 @@
+"""The 1 kHz joint stream a Panda accepts: time parameterisation under its joint limits.
+
+The planned joint path (:func:`torchcalli.robot.ik.plan_joints`, one IK solution per
+program waypoint) is cut into pieces that start and end at rest, and each piece
+is timed on its own:
+
+- a **path piece** (a descent, a stroke, a lift, a straight move of a dip) keeps
+  its geometry: a cubic spline through its joint waypoints over the planned time
+  s, timed by toppra (Pham & Pham 2018, time-optimal under the joint velocity and
+  acceleration limits) with the path speed ds/dt at most 1, so a stroke is
+  written at the schedule's speed wherever the limits allow. toppra's profile
+  has piecewise-constant path acceleration; a box filter on the path speed
+  (Biagiotti & Melchiorri 2012, FIR smoothing) makes the acceleration continuous
+  and bounds the jerk, and never leaves the path. A piece is cut where a
+  straight move turns (a dip's sweep back from the stone's edge) and at a dwell;
+  a stroke is never cut.
+- a **transit** (between strokes, to and from the ink stone) leaves the
+  Cartesian line: a jerk-limited, time-optimal rest-to-rest joint move by
+  ruckig (Berscheid & Kroeger 2021), phase-synchronised, so a straight line in
+  joint space; :mod:`torchcalli.robot.collision` checks it.
+
+Then :func:`check_stream` measures every sample by finite differences, as the
+robot's 1 kHz loop sees it, and refuses a stream outside the limits in one line.
+Arrays are numpy float64.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from torchcalli.errors import TorchcalliError
+from torchcalli.robot.config import RobotConfig, check_stream_config
+from torchcalli.robot.program import SEGMENTS, TRANSIT, WRITE, Program
+from torchcalli.robot.urdf import RobotModel
+
+__all__ = [
+    "JointStream",
+    "Limits",
+    "check_path",
+    "check_stream",
+    "stream_limits",
+    "time_stream",
+]
+
+#: A straight move turning more than this between two steps is cut there (rest).
+CORNER_DEG = 30.0
+#: Planned seconds between toppra gridpoints at most (finer where waypoints are denser).
+GRID_S = 0.02
+
+
+@dataclass(frozen=True, eq=False)
+class Limits:
+    """Joint limits J: position (rad), velocity (rad/s), acceleration (rad/s^2), jerk (rad/s^3)."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class JointStream:
+    """M samples of the joint trajectory at ``rate_hz``, starting and ending at rest.
+
+    Attributes:
+        t: (M,) s, sample k at k / rate_hz.
+        q: (M, J) rad.
+        dq: (M, J) rad/s, central differences of ``q`` (zero at both ends).
+        ddq: (M, J) rad/s^2, central differences of ``dq``.
+        segment: (M,) index into :data:`~torchcalli.robot.program.SEGMENTS`.
+        stroke: (M,) the stroke a sample writes or leads to; -1 for the return.
+        waypoint: (M,) fractional index of the program waypoint a sample is at
+            (NaN in transits, which leave the program's Cartesian path).
+        knot: (M,) bool, the samples listed as waypoints of the ROS trajectory.
+        rate_hz: samples per second.
+        joint_names: the J joints.
+        slowed: one dict per piece that ran slower than planned: segment, stroke,
+            planned and timed seconds.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    segment: np.ndarray
+    stroke: np.ndarray
+    waypoint: np.ndarray
+    knot: np.ndarray
+    rate_hz: float
+    joint_names: tuple[str, ...]
+    slowed: tuple[dict, ...] = ()
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the first to the last sample."""
+        return float(self.t[-1] - self.t[0])
+
+
+def stream_limits(model: RobotModel, cfg: RobotConfig) -> Limits:
+    """The model's position and velocity limits with the configured acceleration and jerk."""
+    n = model.n_joints
+    values = {}
+    for name in ("acceleration_limit_rad_s2", "jerk_limit_rad_s3"):
+        v = np.asarray(getattr(cfg, name), dtype=np.float64)
+        if v.shape != (n,):
+            raise TorchcalliError(f"robot.{name} needs {n} values (one per joint), got {v.size}")
+        values[name] = v
+    return Limits(
+        lower=model.lower.numpy(),
+        upper=model.upper.numpy(),
+        velocity=model.velocity_limit.numpy(),
+        acceleration=values["acceleration_limit_rad_s2"],
+        jerk=values["jerk_limit_rad_s3"],
+    )
+
+
+def _pieces(program: Program) -> list[tuple[str, list[int]]]:
+    """Rest-to-rest pieces: ("path", waypoints), ("hold", [k - 1, k]) or ("transit", [a, b])."""
+    p = program.position.numpy()
+    pieces: list[tuple[str, list[int]]] = []
+    for a, b, seg, _ in program.runs():
+        start = max(a - 1, 0)
+        if seg == TRANSIT:
+            if b - 1 > start:
+                pieces.append(("transit", [start, b - 1]))
+            continue
+        current = [start]
+        for k in range(start + 1, b):
+            step = p[k] - p[current[-1]]
+            if not np.any(step):  # the same point: a dwell (or a repeated stroke sample)
+                if seg != WRITE:
+                    if len(current) > 1:
+                        pieces.append(("path", current))
+                    pieces.append(("hold", [current[-1], k]))
+                    current = [current[-1]]
+                continue
+            if seg != WRITE and len(current) > 1:
+                before = p[current[-1]] - p[current[-2]]
+                cos = step @ before / (np.linalg.norm(step) * np.linalg.norm(before))
+                if cos < math.cos(math.radians(CORNER_DEG)):
+                    pieces.append(("path", current))
+                    current = [current[-1]]
+            current.append(k)
+        if len(current) > 1:
+            pieces.append(("path", current))
+    return pieces
+
+
+def _samples(duration: float, rate: float) -> np.ndarray:
+    """Sample times k T / n for the whole number n = ceil(T rate): the move stretched to whole
+    samples (at most one sample longer), which only lowers its speeds."""
+    n = max(1, math.ceil(duration * rate - 1e-9))
+    return np.arange(n + 1) * (duration / n)
+
+
+def _path(q: np.ndarray, s: np.ndarray):
+    """A cubic spline through joint waypoints ``q`` (n, J) rad at planned times ``s`` (n,) s,
+    with s itself as a last coordinate (so a velocity limit of 1 on it caps ds/dt)."""
+    import toppra
+
+    return toppra.SplineInterpolator(s, np.column_stack((q, s)))
+
+
+def _time_path(path, lim: Limits, cfg: RobotConfig) -> np.ndarray:
+    """The planned time s (m,) at the samples of one path piece: toppra, then the box filter."""
+    import toppra
+    from toppra import constraint
+
+    st = cfg.stream
+    rate, f = float(st.rate_hz), float(st.plan_fraction)
+    s = path.waypoints[0]
+    # |ds/dt| <= 1: never faster than planned, so a stroke keeps the schedule's speed
+    vlim = np.append(f * lim.velocity, 1.0)
+    alim = np.append(f * lim.acceleration, 1e9)
+    grid = np.unique(
+        np.concatenate(
+            [
+                np.linspace(a, b, max(2, math.ceil((b - a) / GRID_S) + 1))
+                for a, b in zip(s[:-1], s[1:], strict=True)
+            ]
+        )
+    )
+    algorithm = toppra.algorithm.TOPPRA(
+        [constraint.JointVelocityConstraint(vlim), constraint.JointAccelerationConstraint(alim)],
+        path,
+        gridpoints=grid,
+    )
+    sdd, sd, _ = algorithm.compute_parameterization(0.0, 0.0)
+    if sd is None:
+        raise TorchcalliError("toppra found no timing of a path piece within the joint limits")
+    # constant path acceleration between gridpoints: dt = 2 ds / (sd_i + sd_i+1)
+    sd = np.clip(sd, 0.0, None)
+    ds = np.diff(grid)
+    t_grid = np.concatenate(([0.0], np.cumsum(2 * ds / np.maximum(sd[:-1] + sd[1:], 1e-12))))
+    times = _samples(float(t_grid[-1]), rate)
+    i = np.clip(np.searchsorted(t_grid, times, side="right") - 1, 0, len(ds) - 1)
+    tau = times - t_grid[i]
+    s_t = np.clip(grid[i] + sd[i] * tau + 0.5 * sdd[i] * tau**2, grid[i], grid[i + 1])
+    s_t[-1] = s[-1]
+    # the box filter on ds per sample keeps the sum (the path's end) and ramps the speed
+    width = max(1, round(float(st.smoothing_s) * rate))
+    step = np.convolve(np.diff(s_t), np.full(width, 1.0 / width))
+    s_f = np.concatenate(([0.0], np.cumsum(step)))
+    s_f[-1] = s[-1]
+    return np.minimum(s_f, s[-1])
+
+
+def _time_transit(q0: np.ndarray, q1: np.ndarray, lim: Limits, cfg: RobotConfig) -> np.ndarray:
+    """A rest-to-rest ruckig move q0 -> q1 (J,) rad, sampled at the rate: (m, J) rad."""
+    from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
+
+    n = len(q0)
+    f = float(cfg.stream.plan_fraction)
+    inp = InputParameter(n)
+    inp.current_position, inp.target_position = q0.tolist(), q1.tolist()
+    inp.current_velocity = inp.current_acceleration = [0.0] * n
+    inp.target_velocity = inp.target_acceleration = [0.0] * n
+    inp.max_velocity = (f * lim.velocity).tolist()
+    inp.max_acceleration = (f * lim.acceleration).tolist()
+    inp.max_jerk = (f * lim.jerk).tolist()
+    inp.synchronization = Synchronization.Phase  # every joint on the straight joint-space line
+    trajectory = Trajectory(n)
+    result = Ruckig(n).calculate(inp, trajectory)
+    if result not in (Result.Working, Result.Finished):
+        raise TorchcalliError(f"ruckig cannot time a transit: {result}")
+    times = _samples(float(trajectory.duration), float(cfg.stream.rate_hz))
+    out = np.array([trajectory.at_time(float(t))[0] for t in times])
+    out[0], out[-1] = q0, q1
+    return out
+
+
+def _fractions(q: np.ndarray, lim: Limits, rate: float) -> np.ndarray:
+    """(3,) the largest fraction of the velocity, acceleration and jerk limits that
+    the samples (m, J), at rest before and after, reach by finite differences."""
+    padded = np.concatenate((q[:1], q[:1], q, q[-1:], q[-1:]))
+    out = []
+    for order, limit in ((1, lim.velocity), (2, lim.acceleration), (3, lim.jerk)):
+        d = np.diff(padded, n=order, axis=0) * rate**order
+        out.append(float((np.abs(d) / limit).max()))
+    return np.array(out)
+
+
+def time_stream(
+    program: Program, q: np.ndarray, model: RobotModel, cfg: RobotConfig
+) -> JointStream:
+    """Time the joint path of a program into the 1 kHz stream.
+
+    Args:
+        program: the program at its planned times (:func:`build_program`'s).
+        q: (K, J) rad, the IK solution of each waypoint.
+        model: the robot (joint names, position and velocity limits).
+        cfg: the workcell; ``stream`` and the acceleration and jerk limits.
+    Returns:
+        The :class:`JointStream`. A piece that the filter pushed over
+        ``stream.limit_fraction`` of a limit is slowed down as a whole (listed in
+        ``slowed``); check the result with :func:`check_stream`.
+    """
+    check_stream_config(cfg)
+    lim = stream_limits(model, cfg)
+    st = cfg.stream
+    rate = float(st.rate_hz)
+    q = np.asarray(q, dtype=np.float64)
+    t_plan = program.t.numpy()
+    segment, stroke = program.segment.numpy(), program.stroke.numpy()
+    parts: dict[str, list] = {k: [] for k in ("q", "segment", "stroke", "waypoint", "knot")}
+    slowed = []
+    knot_every = max(1, round(float(st.knot_step_s) * rate))
+    for kind, idx in _pieces(program):
+        last = idx[-1]
+        if kind == "hold":
+            m = max(1, math.ceil((t_plan[last] - t_plan[last - 1]) * rate - 1e-9))
+            qs = np.repeat(q[idx[:1]], m + 1, axis=0)
+            wp = np.full(m + 1, float(last))
+            planned = timed = m / rate
+        elif kind == "transit":
+            qs = _time_transit(q[idx[0]], q[last], lim, cfg)
+            wp = np.full(len(qs), np.nan)
+            planned = timed = (len(qs) - 1) / rate
+        else:
+            # planned time along the piece, a skipped dwell left out
+            steps = t_plan[idx[1:]] - t_plan[np.asarray(idx[1:]) - 1]
+            s_way = np.concatenate(([0.0], np.cumsum(steps)))
+            path = _path(q[idx], s_way)
+            s_f = _time_path(path, lim, cfg)
+            qs = path(s_f)[:, :-1]
+            planned = float(s_way[-1])
+            over = _fractions(qs, lim, rate) / float(st.limit_fraction)
+            stretch = 1.02 * max(over[0], math.sqrt(over[1]), math.cbrt(over[2]))
+            if stretch > 1.02:  # the filter overshot: slow the whole piece, its geometry kept
+                times = _samples((len(s_f) - 1) / rate * stretch, rate)
+                s_f = np.interp(times / stretch, np.arange(len(s_f)) / rate, s_f)
+                qs = path(s_f)[:, :-1]
+            timed = (len(qs) - 1) / rate
+            wp = np.interp(s_f, s_way, np.asarray(idx, dtype=np.float64))
+        if timed > planned * 1.05 + 0.1 and kind == "path":
+            slowed.append(
+                {
+                    "segment": SEGMENTS[int(segment[last])],
+                    "stroke": int(stroke[last]),
+                    "planned_s": planned,
+                    "timed_s": timed,
+                }
+            )
+        knot = np.zeros(len(qs), dtype=bool)
+        if kind == "path":  # each program waypoint: the first sample at or past it
+            hit = np.searchsorted(wp, np.asarray(idx, dtype=np.float64) - 1e-9)
+            knot[np.clip(hit, 0, len(qs) - 1)] = True
+        else:
+            knot[::knot_every] = True
+        knot[[0, -1]] = True
+        first = 0 if not parts["q"] else 1  # a piece starts where the previous one rests
+        parts["q"].append(qs[first:])
+        parts["segment"].append(np.full(len(qs) - first, segment[last]))
+        parts["stroke"].append(np.full(len(qs) - first, stroke[last]))
+        parts["waypoint"].append(wp[first:])
+        parts["knot"].append(knot[first:])
+    qs = np.concatenate(parts["q"])
+    dq = np.gradient(qs, 1.0 / rate, axis=0) if len(qs) > 1 else np.zeros_like(qs)
+    dq[[0, -1]] = 0.0
+    ddq = np.gradient(dq, 1.0 / rate, axis=0) if len(qs) > 1 else np.zeros_like(qs)
+    return JointStream(
+        t=np.arange(len(qs)) / rate,
+        q=qs,
+        dq=dq,
+        ddq=ddq,
+        segment=np.concatenate(parts["segment"]).astype(np.int64),
+        stroke=np.concatenate(parts["stroke"]).astype(np.int64),
+        waypoint=np.concatenate(parts["waypoint"]),
+        knot=np.concatenate(parts["knot"]),
+        rate_hz=rate,
+        joint_names=tuple(model.joint_names),
+        slowed=tuple(slowed),
+    )
+
+
+def _where(stream: JointStream, k: int) -> str:
+    stroke = int(stream.stroke[k])
+    of = f" of stroke {stroke}" if stroke >= 0 else ""
+    return f"t = {float(stream.t[k]):.3f} s ({SEGMENTS[int(stream.segment[k])]}{of})"
+
+
+def check_stream(stream: JointStream, lim: Limits, fraction: float) -> dict:
+    """Every sample within the position limits and ``fraction`` of the velocity,
+    acceleration and jerk limits, by finite differences at the stream's rate with
+    the robot at rest before and after (libfranka's own checks work the same way).
+
+    Returns:
+        The largest fraction of each limit per joint: {"velocity": [J], ...}.
+    Raises:
+        TorchcalliError: the first sample over a limit, naming the joint, the
+            time and the limit.
+    """
+    q, names, rate = stream.q, stream.joint_names, stream.rate_hz
+    outside = (q < lim.lower - 1e-9) | (q > lim.upper + 1e-9)
+    if outside.any():
+        k, j = (int(v) for v in np.argwhere(outside)[0])
+        raise TorchcalliError(
+            f"robot stream: {names[j]} is at {q[k, j]:.4f} rad at {_where(stream, k)}, "
+            f"outside its limits [{lim.lower[j]:.4f}, {lim.upper[j]:.4f}] rad"
+        )
+    padded = np.concatenate((q[:1], q[:1], q, q[-1:], q[-1:]))
+    report = {}
+    for order, name, unit, limit in (
+        (1, "velocity", "rad/s", lim.velocity),
+        (2, "acceleration", "rad/s^2", lim.acceleration),
+        (3, "jerk", "rad/s^3", lim.jerk),
+    ):
+        d = np.abs(np.diff(padded, n=order, axis=0)) * rate**order
+        ratio = d / limit
+        over = ratio > fraction
+        if over.any():
+            i, j = (int(v) for v in np.argwhere(over)[0])
+            k = min(max(i - 2 + order // 2, 0), len(q) - 1)
+            raise TorchcalliError(
+                f"robot stream: {names[j]} {name} {d[i, j]:.4g} {unit} at {_where(stream, k)} "
+                f"is over {fraction:g} of its limit {limit[j]:g} {unit}; lower "
+                "robot.stream.plan_fraction or raise robot.stream.smoothing_s"
+            )
+        report[name] = ratio.max(axis=0).tolist()
+    return report
+
+
+def _segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(n,) distance of points x (n, 3) from the segments a-b (n, 3)."""
+    ab = b - a
+    u = np.clip(((x - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(x - (a + u[:, None] * ab), axis=-1)
+
+
+def check_path(stream: JointStream, program: Program, model: RobotModel, tol_mm: float) -> float:
+    """The brush tip (FK of the stream) within ``tol_mm`` of the program's polyline while it
+    writes: the distance to the waypoint step a sample is in, or to the steps either
+    side of it.
+
+    Returns:
+        The largest distance, mm.
+    Raises:
+        TorchcalliError: the first sample farther off, naming its time.
+    """
+    import torch
+
+    rows = np.flatnonzero(stream.segment == WRITE)
+    if rows.size == 0:
+        return 0.0
+    tip = model.fk(torch.from_numpy(stream.q[rows]))[:, :3, 3].numpy()
+    points = program.position.numpy()
+    k = np.clip(np.floor(stream.waypoint[rows]).astype(np.int64), 0, len(points) - 2)
+    off = np.full(rows.size, np.inf)
+    for shift in (-1, 0, 1):
+        i = np.clip(k + shift, 0, len(points) - 2)
+        off = np.minimum(off, _segment_distance(tip, points[i], points[i + 1]))
+    worst = int(off.argmax())
+    if off[worst] > tol_mm:
+        first = int(np.flatnonzero(off > tol_mm)[0])
+        raise TorchcalliError(
+            f"robot stream: the brush tip is {off[first]:.3f} mm off the planned path at "
+            f"{_where(stream, int(rows[first]))}, over robot.stream.path_tolerance_mm = "
+            f"{tol_mm:g}; lower robot.motion.step_mm or the stroke's sample spacing"
+        )
+    return float(off[worst])
