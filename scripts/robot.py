@@ -5,9 +5,11 @@ Reads ``DIR/result.pt`` (written by ``scripts/optimize.py``: its ``trajectory`` 
 the dense paper-frame path of every stroke in mm, an (S, M, 3) tensor or a list of
 (M_s, 3) tensors) and writes ``DIR/robot/``:
 ``joint_trajectory.csv`` (``t,q1,...,q7``, s and rad), ``joint_trajectory.json``,
-``program.npz`` and ``scene.glb``. The workcell is the ``robot`` config group
-(``conf/robot/panda.yaml``): override any key, e.g. ``robot.paper.xyz_mm=[500,50,0]``
-or ``robot.urdf=/path/to/panda.urdf``. A user error prints one line and exits 2.
+``program.npz``, ``scene.glb`` and the 1 kHz stream a Panda plays: ``stream.csv``
+(``t,q1..q7,dq1..dq7``), ``stream.npz`` and ``joint_trajectory_ros.yaml``. The
+workcell is the ``robot`` config group (``conf/robot/panda.yaml``): override any key,
+e.g. ``robot.paper.xyz_mm=[500,50,0]`` or ``robot.urdf=/path/to/panda.urdf``. A user
+error prints one line and exits 2.
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ from tests.conftest import REPO, synthetic_strokes
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.config import RobotConfig
-from torchcalli.robot.export import write_robot_outputs
+from torchcalli.robot.export import FILES, write_robot_outputs
 from torchcalli.robot.program import (
     APPROACH,
     DIP,
@@ -232,9 +232,7 @@ def test_script_writes_all_files(run_dir):
     done = run_script(f"run_dir={run_dir}", *FAST)
     assert done.returncode == 0, done.stderr
     out = run_dir / "robot"
-    assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["joint_trajectory.csv", "joint_trajectory.json", "program.npz", "scene.glb"]
-    )
+    assert sorted(p.name for p in out.iterdir()) == sorted(FILES)
     with open(out / "joint_trajectory.csv", newline="") as f:
         rows = list(csv.reader(f))
     assert rows[0] == ["t", "q1", "q2", "q3", "q4", "q5", "q6", "q7"]

@@ -1,8 +1,8 @@
 """Writing with a Franka Panda: URDF model, writing program with ink dips, batched IK, exports.
 
 Optimised strokes (paper frame, mm) -> :func:`build_program` (base frame, timed,
-with dips) -> :func:`plan_joints` (batched IK, checks, retiming) -> files
-(:func:`write_robot_outputs`).
+with dips) -> :func:`plan_joints` (batched IK, checks, retiming) -> :func:`plan_stream`
+(the 1 kHz stream under the joint limits, checked) -> files (:func:`write_robot_outputs`).
 """
 
 from torchcalli.robot.config import (
@@ -14,6 +14,7 @@ from torchcalli.robot.config import (
     MotionConfig,
     PaperConfig,
     RobotConfig,
+    StreamConfig,
     as_robot_config,
 )
 
@@ -22,6 +23,7 @@ from torchcalli.robot.config import (
 _LAZY = {
     "load_joint_trajectory": "export",
     "plan_character": "export",
+    "plan_stream": "export",
     "scene_glb": "export",
     "write_robot_outputs": "export",
     "IKSolution": "ik",
@@ -30,6 +32,11 @@ _LAZY = {
     "retime": "ik",
     "solve_ik": "ik",
     "trajectory_report": "ik",
+    "check_transits": "collision",
+    "JointStream": "stream",
+    "check_path": "stream",
+    "check_stream": "stream",
+    "time_stream": "stream",
     "SEGMENTS": "program",
     "Program": "program",
     "build_program": "program",
@@ -57,14 +64,19 @@ __all__ = [
     "IKConfig",
     "IKSolution",
     "InkStoneConfig",
+    "JointStream",
     "JointTrajectory",
     "MotionConfig",
     "PaperConfig",
     "Program",
     "RobotConfig",
     "RobotModel",
+    "StreamConfig",
     "as_robot_config",
     "build_program",
+    "check_path",
+    "check_stream",
+    "check_transits",
     "default_urdf",
     "load_joint_trajectory",
     "load_robot",
@@ -72,9 +84,11 @@ __all__ = [
     "paper_to_base",
     "plan_character",
     "plan_joints",
+    "plan_stream",
     "retime",
     "scene_glb",
     "solve_ik",
+    "time_stream",
     "trajectory_report",
     "write_robot_outputs",
 ]

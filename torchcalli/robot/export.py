@@ -1,4 +1,5 @@
-"""Robot outputs of a character: joint trajectory (CSV, JSON), program tensors, 3-D scene.
+"""Robot outputs of a character: joint trajectory (CSV, JSON), program tensors, 3-D scene,
+and the 1 kHz stream a Panda plays (CSV, ``.npz``, ROS 2 ``JointTrajectory`` YAML).
 
 Everything is computed first and then written file by file through
 :mod:`torchcalli.io`, so a failure (out of reach, a missing mesh) leaves no file
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import io
 import json
+import time
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -19,6 +21,7 @@ from torch import Tensor
 
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write_bytes, atomic_write_text
+from torchcalli.robot.collision import check_transits
 from torchcalli.robot.config import RobotConfig, as_robot_config
 from torchcalli.robot.ik import JointTrajectory, plan_joints, trajectory_report
 from torchcalli.robot.program import (
@@ -28,6 +31,13 @@ from torchcalli.robot.program import (
     build_program,
     paper_pose,
     paper_to_base,
+)
+from torchcalli.robot.stream import (
+    JointStream,
+    check_path,
+    check_stream,
+    stream_limits,
+    time_stream,
 )
 from torchcalli.robot.urdf import RobotModel, load_robot
 from torchcalli.schedule import Schedule
@@ -39,13 +49,25 @@ __all__ = [
     "joint_json",
     "load_joint_trajectory",
     "plan_character",
+    "plan_stream",
     "program_npz",
+    "ros_trajectory_yaml",
     "scene_glb",
+    "stream_csv",
+    "stream_npz",
     "write_robot_outputs",
 ]
 
 #: The files written into the output folder.
-FILES = ("joint_trajectory.csv", "joint_trajectory.json", "program.npz", "scene.glb")
+FILES = (
+    "joint_trajectory.csv",
+    "joint_trajectory.json",
+    "program.npz",
+    "scene.glb",
+    "stream.csv",
+    "stream.npz",
+    "joint_trajectory_ros.yaml",
+)
 #: glTF is y-up; the robot base is z-up: x -> x, y -> -z, z -> y.
 Y_UP = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]], dtype=np.float64)
 ROBOT_RGBA = (235, 235, 235, 255)
@@ -53,6 +75,25 @@ PAPER_RGBA = (250, 248, 240, 255)
 STONE_RGBA = (45, 45, 50, 255)
 BRUSH_RGBA = (150, 100, 60, 255)
 HAIR_RGBA = (20, 20, 20, 255)
+
+
+def _plan(
+    trajectory: list[Tensor] | Tensor, cfg: RobotConfig, schedule: Schedule | None
+) -> tuple[RobotModel, Program, JointTrajectory, dict]:
+    """The model, the program at its planned times, the IK and its summary."""
+    model = load_robot(cfg)
+    home_tip = model.fk(model.home[None])[0, :3, 3]
+    program = build_program(trajectory, cfg, start_mm=home_tip, schedule=schedule)
+    traj = plan_joints(program, model, cfg.ik)
+    retimed = traj.program
+    write_steps = (retimed.segment[1:] == WRITE).nonzero().flatten() + 1
+    summary = {
+        "strokes": int(retimed.stroke.max()) + 1,
+        "dips": retimed.n_dips,
+        "write_time_s": float((retimed.t[write_steps] - retimed.t[write_steps - 1]).sum()),
+        **trajectory_report(traj, model),
+    }
+    return model, program, traj, summary
 
 
 def plan_character(
@@ -67,19 +108,59 @@ def plan_character(
     Returns:
         The robot model, the retimed :class:`JointTrajectory` and a summary dict.
     """
-    model = load_robot(cfg)
-    home_tip = model.fk(model.home[None])[0, :3, 3]
-    program = build_program(trajectory, cfg, start_mm=home_tip, schedule=schedule)
-    traj = plan_joints(program, model, cfg.ik)
-    program = traj.program
-    write_steps = (program.segment[1:] == WRITE).nonzero().flatten() + 1
-    summary = {
-        "strokes": int(program.stroke.max()) + 1,
-        "dips": program.n_dips,
-        "write_time_s": float((program.t[write_steps] - program.t[write_steps - 1]).sum()),
-        **trajectory_report(traj, model),
-    }
+    model, _, traj, summary = _plan(trajectory, cfg, schedule)
     return model, traj, summary
+
+
+def plan_stream(
+    program: Program, q: Tensor, model: RobotModel, cfg: RobotConfig
+) -> tuple[JointStream, dict]:
+    """The 1 kHz stream of a planned program and its checks (:mod:`torchcalli.robot.stream`).
+
+    Args:
+        program: the program at its planned times.
+        q: (K, J) rad, its IK solution.
+        model: the robot.
+        cfg: the workcell (``stream``, the acceleration and jerk limits).
+    Returns:
+        The stream and its summary: the largest fraction of each limit per joint,
+        the tip's largest distance from the path while writing, the transits'
+        clearance, the strokes written slower than the schedule, the seconds taken.
+    Raises:
+        TorchcalliError: a sample over a limit, off the path or too close to
+            something, in one line.
+    """
+    start = time.perf_counter()
+    stream = time_stream(program, q.numpy(), model, cfg)
+    lim = stream_limits(model, cfg)
+    fractions = check_stream(stream, lim, float(cfg.stream.limit_fraction))
+    path_mm = check_path(stream, program, model, float(cfg.stream.path_tolerance_mm))
+    clearance = check_transits(stream, model, cfg)
+    writes = (program.segment[1:] == WRITE).numpy()
+    dt = (program.t[1:] - program.t[:-1]).numpy()
+    strokes = program.stroke[1:].numpy()
+    slower = []
+    for s in range(int(program.stroke.max()) + 1):
+        planned = float(dt[writes & (strokes == s)].sum())
+        timed = float(((stream.segment == WRITE) & (stream.stroke == s)).sum() / stream.rate_hz)
+        if timed > 1.02 * planned + 0.05:
+            slower.append({"stroke": s, "planned_s": planned, "timed_s": timed})
+    names = list(stream.joint_names)
+    summary = {
+        "samples": len(stream.t),
+        "rate_hz": stream.rate_hz,
+        "duration_s": stream.duration,
+        "write_time_s": float((stream.segment == WRITE).sum() / stream.rate_hz),
+        "limit_fraction": float(cfg.stream.limit_fraction),
+        "peak_fraction": {k: dict(zip(names, v, strict=True)) for k, v in fractions.items()},
+        "max_fraction": {k: max(v) for k, v in fractions.items()},
+        "max_path_error_mm": path_mm,
+        **clearance,
+        "strokes_slower_than_schedule": slower,
+        "slowed_pieces": list(stream.slowed),
+        "planning_s": time.perf_counter() - start,
+    }
+    return stream, summary
 
 
 def joint_csv(traj: JointTrajectory) -> str:
@@ -132,6 +213,59 @@ def program_npz(traj: JointTrajectory, model: RobotModel, cfg: RobotConfig) -> b
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays)
     return buffer.getvalue()
+
+
+def stream_csv(stream: JointStream) -> str:
+    """``t,q1..qJ,dq1..dqJ`` in s, rad and rad/s, one row per sample."""
+    n = stream.q.shape[1]
+    header = ",".join(["t"] + [f"q{j + 1}" for j in range(n)] + [f"dq{j + 1}" for j in range(n)])
+    table = np.column_stack((stream.t, stream.q, stream.dq))
+    buffer = io.StringIO()
+    np.savetxt(buffer, table, fmt=["%.3f"] + ["%.10f"] * n + ["%.8f"] * n, delimiter=",")
+    return header + "\n" + buffer.getvalue()
+
+
+def stream_npz(stream: JointStream, model: RobotModel, cfg: RobotConfig) -> bytes:
+    """The stream's arrays, labels and limits as an ``.npz`` archive."""
+    lim = stream_limits(model, cfg)
+    arrays = {
+        "t": stream.t,  # (M,) s
+        "q": stream.q,  # (M, J) rad
+        "dq": stream.dq,  # (M, J) rad/s
+        "ddq": stream.ddq,  # (M, J) rad/s^2
+        "segment": stream.segment,  # (M,) index into segment_names
+        "stroke": stream.stroke,  # (M,)
+        "waypoint": stream.waypoint,  # (M,) fractional program waypoint, NaN in transits
+        "knot": stream.knot,  # (M,) the samples in the ROS trajectory
+        "rate_hz": np.float64(stream.rate_hz),
+        "joint_lower": lim.lower,
+        "joint_upper": lim.upper,
+        "velocity_limit": lim.velocity,
+        "acceleration_limit": lim.acceleration,
+        "jerk_limit": lim.jerk,
+        "segment_names": np.array(SEGMENTS),
+        "joint_names": np.array(stream.joint_names),
+    }
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    return buffer.getvalue()
+
+
+def ros_trajectory_yaml(stream: JointStream) -> str:
+    """A ROS 2 ``trajectory_msgs/msg/JointTrajectory`` of the stream's knots (each program
+    waypoint, and every ``stream.knot_step_s`` in transits and dwells) with positions,
+    velocities and accelerations, so a joint trajectory controller interpolates quintics."""
+    lines = ["header:", "  frame_id: ''", "joint_names: [" + ", ".join(stream.joint_names) + "]"]
+    lines.append("points:")
+    for k in np.flatnonzero(stream.knot).tolist():
+        ns = round(float(stream.t[k]) * 1e9)
+        lines += [
+            "- positions: [" + ", ".join(f"{v:.10f}" for v in stream.q[k]) + "]",
+            "  velocities: [" + ", ".join(f"{v:.8f}" for v in stream.dq[k]) + "]",
+            "  accelerations: [" + ", ".join(f"{v:.6f}" for v in stream.ddq[k]) + "]",
+            f"  time_from_start: {{sec: {ns // 10**9}, nanosec: {ns % 10**9}}}",
+        ]
+    return "\n".join(lines) + "\n"
 
 
 def _mesh(path: Path, scale: tuple[float, float, float], plain: bool) -> trimesh.Trimesh:
@@ -312,8 +446,11 @@ def write_robot_outputs(
     """Plan the robot's writing of a character and write its files.
 
     Writes into ``out_dir``: ``joint_trajectory.csv`` (header ``t,q1,...,q7``,
-    seconds and radians), ``joint_trajectory.json``, ``program.npz`` and, unless
-    ``cfg.export.scene`` is false, ``scene.glb``.
+    seconds and radians, the IK waypoints), ``joint_trajectory.json``,
+    ``program.npz``, the 1 kHz stream ``stream.csv`` (``t,q1..q7,dq1..dq7``) and
+    ``stream.npz``, ``joint_trajectory_ros.yaml`` and, unless ``cfg.export.scene``
+    is false, ``scene.glb``. A stream over a limit, off the path or too close to
+    the table, the stone or the arm writes nothing.
 
     Args:
         trajectory: S tensors (M_s, 3) mm in the paper frame (or one (S, M, 3)
@@ -326,10 +463,14 @@ def write_robot_outputs(
     """
     cfg = as_robot_config(cfg)
     out_dir = Path(out_dir)
-    model, traj, summary = plan_character(trajectory, cfg, schedule)
+    model, program, traj, summary = _plan(trajectory, cfg, schedule)
+    stream, summary["stream"] = plan_stream(program, traj.q, model, cfg)
     contents: dict[str, str | bytes] = {
         "joint_trajectory.csv": joint_csv(traj),
         "program.npz": program_npz(traj, model, cfg),
+        "stream.csv": stream_csv(stream),
+        "stream.npz": stream_npz(stream, model, cfg),
+        "joint_trajectory_ros.yaml": ros_trajectory_yaml(stream),
     }
     if cfg.export.scene:
         contents["scene.glb"] = scene_glb(traj, model, cfg)
@@ -364,5 +505,15 @@ def format_summary(summary: Mapping, title: str = "robot") -> str:
         f"largest step {summary['max_joint_step_rad']:.4f} rad",
         f"  slowed to the velocity limits: {slowed or 'nothing'}",
     ]
+    if "stream" in summary:
+        st = summary["stream"]
+        peak = ", ".join(f"{k} {v:.2f}" for k, v in st["max_fraction"].items())
+        late = ", ".join(str(s["stroke"] + 1) for s in st["strokes_slower_than_schedule"])
+        lines += [
+            f"  1 kHz stream: {st['duration_s']:.1f} s (writing {st['write_time_s']:.1f} s), "
+            f"peak fraction of the limits: {peak}; tip off the path <= "
+            f"{st['max_path_error_mm']:.3f} mm; planned and checked in {st['planning_s']:.1f} s",
+            f"  strokes slower than the schedule: {late or 'none'}",
+        ]
     lines += [f"  wrote {path}" for path in summary.get("files", [])]
     return "\n".join(lines)
