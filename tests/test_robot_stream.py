@@ -122,7 +122,10 @@ def test_plan_stream_reports_the_checks(planned, model, cfg):
     assert summary["max_fraction"]["jerk"] <= 0.9
     assert summary["max_path_error_mm"] < cfg.stream.path_tolerance_mm
     assert summary["checked_samples"] > 0 and summary["min_brush_clearance_mm"] > 20
-    assert summary["strokes_slower_than_schedule"] == []
+    # the L slows for its corner and ramps at its ends under the tip's acceleration
+    # limit (100 mm/s^2): reported, 4.4 s for the planned 4.0 s
+    (slower,) = summary["strokes_slower_than_schedule"]
+    assert slower["stroke"] == 0 and 1.0 < slower["timed_s"] / slower["planned_s"] < 1.2
 
 
 def transit_stream(model, cfg, target_paper_z_mm: float) -> JointStream:
@@ -208,3 +211,26 @@ def test_bad_stream_settings_are_user_errors(planned, model, cfg, key, value, me
     bad = dataclasses.replace(cfg, stream=dataclasses.replace(cfg.stream, **{key: value}))
     with pytest.raises(TorchcalliError, match=message):
         time_stream(program, q.numpy(), model, bad)
+
+
+@pytest.mark.parametrize("char", ["思", "我"])
+def test_real_characters_stay_within_the_limits(char, model):
+    """The medians of 思 and 我, a sample every 0.5 mm along their polylines (sharp
+    corners kept), pressed 3 mm, the default workcell and schedule: every sample
+    within 0.9 of every limit (the optimised strokes: see the README)."""
+    from torchcalli.canvas import Canvas
+    from torchcalli.chars import load_character
+
+    strokes = []
+    for m in load_character(char).medians_mm(Canvas()):
+        m = m.to(torch.float64).numpy()
+        arc = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(m, axis=0), axis=1))))
+        s = np.linspace(0.0, arc[-1], max(2, int(arc[-1] / 0.5) + 1))
+        xy = np.stack([np.interp(s, arc, m[:, i]) for i in (0, 1)], 1)
+        strokes.append(torch.from_numpy(np.column_stack((xy, np.full(len(s), 3.0)))))
+    cfg = RobotConfig()
+    home_tip = model.fk(model.home[None])[0, :3, 3]
+    program = build_program(strokes, cfg, start_mm=home_tip)
+    stream = time_stream(program, plan_joints(program, model, cfg.ik).q.numpy(), model, cfg)
+    report = check_stream(stream, stream_limits(model, cfg), 0.9)
+    assert max(max(v) for v in report.values()) <= 0.9

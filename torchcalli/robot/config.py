@@ -137,6 +137,9 @@ class StreamConfig:
     limit_fraction: float = 0.9  # every sample within this fraction of each joint limit
     plan_fraction: float = 0.75  # toppra and ruckig plan to this fraction; the rest is slack
     smoothing_s: float = 0.03  # box filter on the path speed: continuous acceleration
+    # the brush tip's acceleration on descents, strokes, lifts and dips, per axis: turns
+    # and stops gentle enough for the joint servo to follow (mm/s^2)
+    tip_acceleration_mm_s2: float = 100.0
     # the tip (FK of the stream) off the waypoints' polyline while writing: the spline
     # through a stroke's samples leaves their chords by up to 0.3 mm at 思's sharp 3-D corners
     path_tolerance_mm: float = 0.5
@@ -211,6 +214,7 @@ def check_stream_config(cfg: RobotConfig) -> None:
         "stream.limit_fraction": (st.limit_fraction, 0.0, 1.0),
         "stream.plan_fraction": (st.plan_fraction, 0.0, st.limit_fraction),
         "stream.smoothing_s": (st.smoothing_s, 0.0, math.inf),
+        "stream.tip_acceleration_mm_s2": (st.tip_acceleration_mm_s2, 0.0, math.inf),
         "stream.path_tolerance_mm": (st.path_tolerance_mm, 0.0, math.inf),
         "stream.clearance_mm": (st.clearance_mm, 0.0, math.inf),
         "stream.knot_step_s": (st.knot_step_s, 0.0, math.inf),

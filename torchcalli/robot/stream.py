@@ -15,9 +15,10 @@ is timed on its own:
   straight move turns (a dip's sweep back from the stone's edge) and at a dwell;
   a stroke is never cut.
 - a **transit** (between strokes, to and from the ink stone) leaves the
-  Cartesian line: a jerk-limited, time-optimal rest-to-rest joint move by
-  ruckig (Berscheid & Kroeger 2021), phase-synchronised, so a straight line in
-  joint space; :mod:`torchcalli.robot.collision` checks it.
+  Cartesian line: a jerk-limited rest-to-rest joint move by ruckig (Berscheid &
+  Kroeger 2021), phase-synchronised, so a straight line in joint space, taking
+  at least the planned time (the line at ``motion.transit_speed_mm_s``);
+  :mod:`torchcalli.robot.collision` checks it.
 
 Then :func:`check_stream` measures every sample by finite differences, as the
 robot's 1 kHz loop sees it, and refuses a stream outside the limits in one line.
@@ -33,7 +34,7 @@ import numpy as np
 
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.config import RobotConfig, check_stream_config
-from torchcalli.robot.program import SEGMENTS, TRANSIT, WRITE, Program
+from torchcalli.robot.program import APPROACH, LIFT, SEGMENTS, TRANSIT, WRITE, Program
 from torchcalli.robot.urdf import RobotModel
 
 __all__ = [
@@ -48,7 +49,7 @@ __all__ = [
 #: A straight move turning more than this between two steps is cut there (rest).
 CORNER_DEG = 30.0
 #: Planned seconds between toppra gridpoints at most (finer where waypoints are denser).
-GRID_S = 0.02
+GRID_S = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,33 +158,37 @@ def _samples(duration: float, rate: float) -> np.ndarray:
     return np.arange(n + 1) * (duration / n)
 
 
-def _path(q: np.ndarray, s: np.ndarray):
+def _path(q: np.ndarray, s: np.ndarray, tip: np.ndarray):
     """A cubic spline through joint waypoints ``q`` (n, J) rad at planned times ``s`` (n,) s,
-    with s itself as a last coordinate (so a velocity limit of 1 on it caps ds/dt)."""
+    with s itself and the brush tip ``tip`` (n, 3) mm as extra coordinates: limits on
+    them cap the path speed ds/dt and the tip's acceleration."""
     import toppra
 
-    return toppra.SplineInterpolator(s, np.column_stack((q, s)))
+    return toppra.SplineInterpolator(s, np.column_stack((q, s, tip)))
 
 
-def _time_path(path, lim: Limits, cfg: RobotConfig) -> np.ndarray:
-    """The planned time s (m,) at the samples of one path piece: toppra, then the box filter."""
+def _time_path(path, lim: Limits, cfg: RobotConfig, tip: float) -> np.ndarray:
+    """The planned time s (m,) at the samples of one path piece: toppra, then the box filter;
+    ``tip`` mm/s^2 caps the brush tip's acceleration on each axis."""
     import toppra
     from toppra import constraint
 
     st = cfg.stream
     rate, f = float(st.rate_hz), float(st.plan_fraction)
     s = path.waypoints[0]
-    # |ds/dt| <= 1: never faster than planned, so a stroke keeps the schedule's speed
-    vlim = np.append(f * lim.velocity, 1.0)
-    alim = np.append(f * lim.acceleration, 1e9)
-    grid = np.unique(
-        np.concatenate(
-            [
-                np.linspace(a, b, max(2, math.ceil((b - a) / GRID_S) + 1))
-                for a, b in zip(s[:-1], s[1:], strict=True)
-            ]
-        )
-    )
+    # |ds/dt| <= 1: never faster than planned, so a stroke keeps the schedule's speed; the
+    # tip's acceleration capped: a servo without acceleration feed-forward misses a turn or
+    # a stop by about M ddq / Kp (the twin's arm: 0.7 mm at an L's corner at 20 mm/s)
+    vlim = np.concatenate((f * lim.velocity, [1.0], [1e9] * 3))
+    alim = np.concatenate((f * lim.acceleration, [1e9], [tip] * 3))
+    # gridpoints: the waypoints, at most GRID_S apart, finer near the ends where the
+    # piece ramps up from rest and down to it (toppra is time-optimal on its grid only)
+    near_ends = np.concatenate((np.arange(0, 0.2, 0.005), s[-1] - np.arange(0, 0.2, 0.005)))
+    coarse = [
+        np.linspace(a, b, max(2, math.ceil((b - a) / GRID_S) + 1))
+        for a, b in zip(s[:-1], s[1:], strict=True)
+    ]
+    grid = np.unique(np.concatenate([*coarse, near_ends[(near_ends > 0) & (near_ends < s[-1])]]))
     algorithm = toppra.algorithm.TOPPRA(
         [constraint.JointVelocityConstraint(vlim), constraint.JointAccelerationConstraint(alim)],
         path,
@@ -209,8 +214,11 @@ def _time_path(path, lim: Limits, cfg: RobotConfig) -> np.ndarray:
     return np.minimum(s_f, s[-1])
 
 
-def _time_transit(q0: np.ndarray, q1: np.ndarray, lim: Limits, cfg: RobotConfig) -> np.ndarray:
-    """A rest-to-rest ruckig move q0 -> q1 (J,) rad, sampled at the rate: (m, J) rad."""
+def _time_transit(
+    q0: np.ndarray, q1: np.ndarray, lim: Limits, cfg: RobotConfig, minimum_s: float
+) -> np.ndarray:
+    """A rest-to-rest ruckig move q0 -> q1 (J,) rad taking at least ``minimum_s``, sampled
+    at the rate: (m, J) rad."""
     from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
     n = len(q0)
@@ -223,6 +231,7 @@ def _time_transit(q0: np.ndarray, q1: np.ndarray, lim: Limits, cfg: RobotConfig)
     inp.max_acceleration = (f * lim.acceleration).tolist()
     inp.max_jerk = (f * lim.jerk).tolist()
     inp.synchronization = Synchronization.Phase  # every joint on the straight joint-space line
+    inp.minimum_duration = minimum_s
     trajectory = Trajectory(n)
     result = Ruckig(n).calculate(inp, trajectory)
     if result not in (Result.Working, Result.Finished):
@@ -264,6 +273,8 @@ def time_stream(
     st = cfg.stream
     rate = float(st.rate_hz)
     q = np.asarray(q, dtype=np.float64)
+    n = q.shape[1]
+    tip = program.position.numpy()
     t_plan = program.t.numpy()
     segment, stroke = program.segment.numpy(), program.stroke.numpy()
     parts: dict[str, list] = {k: [] for k in ("q", "segment", "stroke", "waypoint", "knot")}
@@ -277,23 +288,25 @@ def time_stream(
             wp = np.full(m + 1, float(last))
             planned = timed = m / rate
         elif kind == "transit":
-            qs = _time_transit(q[idx[0]], q[last], lim, cfg)
+            # no faster than planned (robot.motion.transit_speed_mm_s along the line)
+            qs = _time_transit(q[idx[0]], q[last], lim, cfg, t_plan[last] - t_plan[idx[0]])
             wp = np.full(len(qs), np.nan)
             planned = timed = (len(qs) - 1) / rate
         else:
             # planned time along the piece, a skipped dwell left out
             steps = t_plan[idx[1:]] - t_plan[np.asarray(idx[1:]) - 1]
             s_way = np.concatenate(([0.0], np.cumsum(steps)))
-            path = _path(q[idx], s_way)
-            s_f = _time_path(path, lim, cfg)
-            qs = path(s_f)[:, :-1]
+            path = _path(q[idx], s_way, tip[idx])
+            touching = segment[last] in (APPROACH, WRITE, LIFT)
+            s_f = _time_path(path, lim, cfg, float(st.tip_acceleration_mm_s2) if touching else 1e9)
+            qs = path(s_f)[:, :n]
             planned = float(s_way[-1])
             over = _fractions(qs, lim, rate) / float(st.limit_fraction)
             stretch = 1.02 * max(over[0], math.sqrt(over[1]), math.cbrt(over[2]))
             if stretch > 1.02:  # the filter overshot: slow the whole piece, its geometry kept
                 times = _samples((len(s_f) - 1) / rate * stretch, rate)
                 s_f = np.interp(times / stretch, np.arange(len(s_f)) / rate, s_f)
-                qs = path(s_f)[:, :-1]
+                qs = path(s_f)[:, :n]
             timed = (len(qs) - 1) / rate
             wp = np.interp(s_f, s_way, np.asarray(idx, dtype=np.float64))
         if timed > planned * 1.05 + 0.1 and kind == "path":
