@@ -23,7 +23,7 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write_bytes, atomic_write_text
 from torchcalli.robot.collision import check_transits
 from torchcalli.robot.config import RobotConfig, as_robot_config
-from torchcalli.robot.ik import JointTrajectory, plan_joints, trajectory_report
+from torchcalli.robot.ik import JointTrajectory, one_thread, plan_joints, trajectory_report
 from torchcalli.robot.program import (
     SEGMENTS,
     WRITE,
@@ -131,11 +131,12 @@ def plan_stream(
             something, in one line.
     """
     start = time.perf_counter()
-    stream = time_stream(program, q.numpy(), model, cfg)
-    lim = stream_limits(model, cfg)
-    fractions = check_stream(stream, lim, float(cfg.stream.limit_fraction))
-    path_mm = check_path(stream, program, model, float(cfg.stream.path_tolerance_mm))
-    clearance = check_transits(stream, model, cfg)
+    with one_thread():  # small tensors: a second thread only waits (see ik.one_thread)
+        stream = time_stream(program, q.numpy(), model, cfg)
+        lim = stream_limits(model, cfg)
+        fractions = check_stream(stream, lim, float(cfg.stream.limit_fraction))
+        path_mm = check_path(stream, program, model, float(cfg.stream.path_tolerance_mm))
+        clearance = check_transits(stream, model, cfg)
     writes = (program.segment[1:] == WRITE).numpy()
     dt = (program.t[1:] - program.t[:-1]).numpy()
     strokes = program.stroke[1:].numpy()

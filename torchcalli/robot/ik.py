@@ -28,6 +28,7 @@ from torchcalli.robot.urdf import TIP_LINK, RobotModel
 __all__ = [
     "IKSolution",
     "JointTrajectory",
+    "one_thread",
     "orientation_error_deg",
     "plan_joints",
     "retime",
@@ -185,7 +186,7 @@ def solve_ik(
 
 
 @contextlib.contextmanager
-def _one_thread() -> Iterator[None]:
+def one_thread() -> Iterator[None]:
     """Run on one intra-op thread: the IK's tensors are small (chunk x 4 x 4), and on a
     busy CPU a second thread stalls every small op (the program of 思 on a 2-core CPU
     shared with other jobs: 2 s on one thread, 40 s on two; 0.7 s vs 0.5 s when idle)."""
@@ -214,7 +215,7 @@ def _solve_program(model: RobotModel, program: Program, cfg: IKConfig) -> IKSolu
     if cfg.chunk < 1:
         raise TorchcalliError(f"robot.ik.chunk must be >= 1, got {cfg.chunk}")
     seed, parts = model.home, []
-    with _one_thread():
+    with one_thread():
         for a in range(0, len(program), int(cfg.chunk)):
             b = min(a + int(cfg.chunk), len(program))
             part = solve_ik(model, program.position[a:b], program.rotation, cfg, seed=seed)
