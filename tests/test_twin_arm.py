@@ -344,3 +344,36 @@ def test_joint_target_outside_the_limits_raises():
     message = str(info.value)
     assert "\n" not in message and "panda_joint4" in message
     assert f"t = {float(traj.t[7]):.3f} s" in message
+
+
+def _off_polyline(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """(n,) distance of (n, 3) points from the (m, 3) polyline ``path``, mm."""
+    a, d = path[:-1], path[1:] - path[:-1]
+    x = points[:, None, :] - a[None]
+    s = np.clip((x * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-30), 0.0, 1.0)
+    return np.linalg.norm(x - s[..., None] * d, axis=-1).min(axis=1)
+
+
+def test_arm_tracks_the_stream_better_than_the_waypoints():
+    """Same L stroke, same gains: the 1 kHz stream, continuous in velocity and
+    acceleration, keeps the tip nearer the written path than the waypoints joined
+    by straight lines, whose velocity jumps at every one."""
+    from torchcalli.robot.stream import time_stream
+    from torchcalli.twin.arm import stream_plan, waypoint_tips
+
+    model, traj, pose = _plan("L", 20.0)
+    cfg = RobotConfig(motion=MotionConfig(step_mm=1.0, safe_height_mm=10.0))
+    stream = time_stream(traj.program, traj.q.numpy(), model, cfg)
+    on_stream = execute(stream_plan(stream, model, pose), model, pose, ArmConfig())
+    old = _run("L", 20.0)
+    commanded, _, a, b = _written("L", 20.0)
+    before = _off_polyline(old.tip_paper[a : b + 1], commanded)
+    after = _off_polyline(on_stream.tip_paper[stream.segment == WRITE], commanded)
+    # measured: mean 0.053 against 0.075 mm, worst 0.49 against 0.67 mm (at the corner
+    # the stream slows to robot.stream.tip_acceleration_mm_s2; the waypoints do not)
+    assert after.mean() < 0.8 * before.mean() and after.max() < 0.8 * before.max()
+    # the achieved tip at the program's waypoints, for the rest of the twin
+    tips = waypoint_tips(on_stream, stream, traj.program)
+    first = int(np.flatnonzero(stream.waypoint >= a)[0])
+    np.testing.assert_array_equal(tips[a], on_stream.tip_paper[first])
+    assert tips.shape == (len(traj.t), 3)

@@ -46,7 +46,8 @@ from torch import Tensor
 
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.ik import JointTrajectory
-from torchcalli.robot.program import SEGMENTS
+from torchcalli.robot.program import SEGMENTS, Program
+from torchcalli.robot.stream import JointStream
 from torchcalli.robot.urdf import RobotModel
 from torchcalli.twin.checks import check_ranges
 
@@ -57,7 +58,9 @@ __all__ = [
     "ArmRun",
     "execute",
     "mass_matrix",
+    "stream_plan",
     "validate",
+    "waypoint_tips",
 ]
 
 #: Joint stiffness of libfranka's joint impedance example controller, Nm/rad.
@@ -85,6 +88,11 @@ class ArmConfig:
     """
 
     enabled: bool = False  # execute the plan on the simulated arm (else the tip is exact)
+    # run the robot's 1 kHz stream (torchcalli.robot.stream: continuous velocity and
+    # acceleration, what a Panda would be sent) instead of the IK waypoints joined by
+    # straight lines; off by default: the sim2real catalog's tracking lag is fitted to
+    # the waypoints
+    stream: bool = False
     # joint stiffness Kp, Nm/rad; default: libfranka's joint impedance example, a
     # well-tuned servo: on 思 at 20 mm/s the tip is 0.3 mm off on average while
     # writing, ~1 mm where the plan turns sharply (measured on the URDF's inertias)
@@ -158,6 +166,8 @@ def _per_joint(name: str, values: list[float] | float, n: int) -> np.ndarray:
 
 
 def validate(cfg: ArmConfig) -> None:
+    if not isinstance(cfg.stream, bool | np.bool_):
+        raise TorchcalliError(f"twin.arm.stream = {cfg.stream!r}: use true or false")
     check_ranges(
         "arm",
         cfg,
@@ -473,6 +483,54 @@ def mass_matrix(model: RobotModel, q: np.ndarray) -> np.ndarray:
         return arm.mass(q)
     finally:
         arm.close()
+
+
+def stream_plan(stream: JointStream, model: RobotModel, pose: Tensor) -> JointTrajectory:
+    """The 1 kHz stream as a plan :func:`execute` runs: one waypoint a sample, each with the
+    brush tip the stream commands (its forward kinematics) as the target.
+
+    Args:
+        stream: the robot's stream (:func:`torchcalli.robot.stream.time_stream`).
+        model: the robot it was timed for.
+        pose: (4, 4) paper frame in the base frame, mm.
+    Returns:
+        A :class:`JointTrajectory` of M waypoints 1 / rate_hz apart.
+    """
+    q = torch.from_numpy(stream.q)
+    T = model.fk(q)
+    pose = torch.as_tensor(pose, dtype=torch.float64)
+    tip = T[:, :3, 3]
+    program = Program(
+        t=torch.from_numpy(stream.t),
+        position=tip,
+        position_paper=(tip - pose[:3, 3]) @ pose[:3, :3],
+        rotation=T[0, :3, :3],
+        segment=torch.from_numpy(stream.segment),
+        stroke=torch.from_numpy(stream.stroke),
+    )
+    zeros = torch.zeros(len(stream.t), dtype=torch.float64)
+    return JointTrajectory(
+        program=program,
+        q=q,
+        velocity=torch.from_numpy(stream.dq),
+        position_error_mm=zeros,
+        orientation_error_deg=zeros,
+        time_scale=torch.ones_like(zeros),
+        joint_names=tuple(stream.joint_names),
+    )
+
+
+def waypoint_tips(run: ArmRun, stream: JointStream, program: Program) -> np.ndarray:
+    """(K, 3) paper mm: the achieved tip of a stream run (:func:`stream_plan`) at each of the
+    program's K waypoints, the first sample at or past it; a transit's inner waypoints,
+    which the stream's joint moves leave, keep the program's tip."""
+    tip = program.position_paper.numpy().astype(np.float64).copy()
+    rows = np.flatnonzero(~np.isnan(stream.waypoint))
+    k = np.arange(len(program), dtype=np.float64)
+    hit = np.clip(np.searchsorted(stream.waypoint[rows], k - 1e-9), 0, rows.size - 1)
+    on = np.abs(stream.waypoint[rows[hit]] - k) < 1.0
+    tip[on] = run.tip_paper[rows[hit[on]]]
+    return tip
 
 
 def _where(traj: JointTrajectory, k: int) -> str:

@@ -175,13 +175,26 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
     t0 = time.perf_counter()
     tip = program.position_paper.numpy().astype(np.float64)
     if cfg.arm.enabled:
-        run = arm.execute(joints, model, paper_pose(app.robot.paper), cfg.arm)
-        tip = run.tip_paper
+        pose = paper_pose(app.robot.paper)
+        if cfg.arm.stream:  # the 1 kHz stream a Panda is sent, its tip mapped to the waypoints
+            from torchcalli.robot.stream import time_stream
+
+            stream = time_stream(program, joints.q.numpy(), model, app.robot)
+            run = arm.execute(arm.stream_plan(stream, model, pose), model, pose, cfg.arm)
+            tip = arm.waypoint_tips(run, stream, program)
+            writing = stream.segment == WRITE
+        else:
+            run = arm.execute(joints, model, pose, cfg.arm)
+            tip = run.tip_paper
+            writing = program.segment.numpy() == WRITE
         truth["arm"] = {
+            "stream": bool(cfg.arm.stream),
             "real_time_factor": run.real_time_factor,
             "sim_time_s": run.sim_time_s,
             "mean_tracking_error_mm": float(run.tracking_error_mm.mean()),
             "max_tracking_error_mm": float(run.tracking_error_mm.max()),
+            "writing_mean_tracking_error_mm": float(run.tracking_error_mm[writing].mean()),
+            "writing_max_tracking_error_mm": float(run.tracking_error_mm[writing].max()),
         }
     timings["arm"] = time.perf_counter() - t0
 
