@@ -326,6 +326,7 @@ def test_arm_that_cannot_follow_raises_one_line(settings, fix):
         ({"torque_limit_scale": 0.0}, "twin.arm.torque_limit_scale"),
         ({"max_tracking_error_mm": -1.0}, "twin.arm.max_tracking_error_mm"),
         ({"velocity_feedforward": 1.5}, "twin.arm.velocity_feedforward"),
+        ({"stream": "yes"}, "twin.arm.stream"),
     ],
 )
 def test_impossible_settings_raise(settings, name):
