@@ -111,8 +111,8 @@ def check_transits(stream: JointStream, model: RobotModel, cfg: RobotConfig) -> 
         )
 
         def pose_at(q: np.ndarray) -> None:
-            for i, v in zip(arm, q.tolist(), strict=True):
-                p.resetJointState(body, i, v, physicsClientId=cid)
+            values = [[v] for v in q.tolist()]
+            p.resetJointStatesMultiDof(body, arm, values, physicsClientId=cid)
 
         # link pairs: not parent and child, and apart at home (touching meshes are one part)
         shaped = [i for i in links if p.getCollisionShapeData(body, i, physicsClientId=cid)]

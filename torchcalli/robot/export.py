@@ -158,7 +158,6 @@ def plan_stream(
         "max_path_error_mm": path_mm,
         **clearance,
         "strokes_slower_than_schedule": slower,
-        "slowed_pieces": list(stream.slowed),
         "planning_s": time.perf_counter() - start,
     }
     return stream, summary

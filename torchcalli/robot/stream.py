@@ -79,8 +79,6 @@ class JointStream:
         knot: (M,) bool, the samples listed as waypoints of the ROS trajectory.
         rate_hz: samples per second.
         joint_names: the J joints.
-        slowed: one dict per piece that ran slower than planned: segment, stroke,
-            planned and timed seconds.
     """
 
     t: np.ndarray
@@ -93,7 +91,6 @@ class JointStream:
     knot: np.ndarray
     rate_hz: float
     joint_names: tuple[str, ...]
-    slowed: tuple[dict, ...] = ()
 
     @property
     def duration(self) -> float:
@@ -167,20 +164,26 @@ def _path(q: np.ndarray, s: np.ndarray, tip: np.ndarray):
     return toppra.SplineInterpolator(s, np.column_stack((q, s, tip)))
 
 
-def _time_path(path, lim: Limits, cfg: RobotConfig, tip: float) -> np.ndarray:
-    """The planned time s (m,) at the samples of one path piece: toppra, then the box filter;
-    ``tip`` mm/s^2 caps the brush tip's acceleration on each axis."""
-    import toppra
+def _constraints(lim: Limits, cfg: RobotConfig, tip: float) -> list:
+    """toppra's constraints on a path of :func:`_path` (built once: each costs a few ms)."""
     from toppra import constraint
 
-    st = cfg.stream
-    rate, f = float(st.rate_hz), float(st.plan_fraction)
-    s = path.waypoints[0]
+    f = float(cfg.stream.plan_fraction)
     # |ds/dt| <= 1: never faster than planned, so a stroke keeps the schedule's speed; the
     # tip's acceleration capped: a servo without acceleration feed-forward misses a turn or
     # a stop by about M ddq / Kp (the twin's arm: 0.7 mm at an L's corner at 20 mm/s)
     vlim = np.concatenate((f * lim.velocity, [1.0], [1e9] * 3))
     alim = np.concatenate((f * lim.acceleration, [1e9], [tip] * 3))
+    return [constraint.JointVelocityConstraint(vlim), constraint.JointAccelerationConstraint(alim)]
+
+
+def _time_path(path, constraints: list, cfg: RobotConfig) -> np.ndarray:
+    """The planned time s (m,) at the samples of one path piece: toppra, then the box filter."""
+    import toppra
+
+    st = cfg.stream
+    rate = float(st.rate_hz)
+    s = path.waypoints[0]
     # gridpoints: the waypoints, at most GRID_S apart, finer near the ends where the
     # piece ramps up from rest and down to it (toppra is time-optimal on its grid only)
     near_ends = np.concatenate((np.arange(0, 0.2, 0.005), s[-1] - np.arange(0, 0.2, 0.005)))
@@ -189,11 +192,7 @@ def _time_path(path, lim: Limits, cfg: RobotConfig, tip: float) -> np.ndarray:
         for a, b in zip(s[:-1], s[1:], strict=True)
     ]
     grid = np.unique(np.concatenate([*coarse, near_ends[(near_ends > 0) & (near_ends < s[-1])]]))
-    algorithm = toppra.algorithm.TOPPRA(
-        [constraint.JointVelocityConstraint(vlim), constraint.JointAccelerationConstraint(alim)],
-        path,
-        gridpoints=grid,
-    )
+    algorithm = toppra.algorithm.TOPPRA(constraints, path, gridpoints=grid)
     sdd, sd, _ = algorithm.compute_parameterization(0.0, 0.0)
     if sd is None:
         raise TorchcalliError("toppra found no timing of a path piece within the joint limits")
@@ -265,8 +264,8 @@ def time_stream(
         cfg: the workcell; ``stream`` and the acceleration and jerk limits.
     Returns:
         The :class:`JointStream`. A piece that the filter pushed over
-        ``stream.limit_fraction`` of a limit is slowed down as a whole (listed in
-        ``slowed``); check the result with :func:`check_stream`.
+        ``stream.limit_fraction`` of a limit is slowed down as a whole; check the
+        result with :func:`check_stream`.
     """
     check_stream_config(cfg)
     lim = stream_limits(model, cfg)
@@ -278,46 +277,34 @@ def time_stream(
     t_plan = program.t.numpy()
     segment, stroke = program.segment.numpy(), program.stroke.numpy()
     parts: dict[str, list] = {k: [] for k in ("q", "segment", "stroke", "waypoint", "knot")}
-    slowed = []
     knot_every = max(1, round(float(st.knot_step_s) * rate))
+    on_paper = _constraints(lim, cfg, float(st.tip_acceleration_mm_s2))
+    off_paper = _constraints(lim, cfg, 1e9)
     for kind, idx in _pieces(program):
         last = idx[-1]
         if kind == "hold":
             m = max(1, math.ceil((t_plan[last] - t_plan[last - 1]) * rate - 1e-9))
             qs = np.repeat(q[idx[:1]], m + 1, axis=0)
             wp = np.full(m + 1, float(last))
-            planned = timed = m / rate
         elif kind == "transit":
             # no faster than planned (robot.motion.transit_speed_mm_s along the line)
             qs = _time_transit(q[idx[0]], q[last], lim, cfg, t_plan[last] - t_plan[idx[0]])
             wp = np.full(len(qs), np.nan)
-            planned = timed = (len(qs) - 1) / rate
         else:
             # planned time along the piece, a skipped dwell left out
             steps = t_plan[idx[1:]] - t_plan[np.asarray(idx[1:]) - 1]
             s_way = np.concatenate(([0.0], np.cumsum(steps)))
             path = _path(q[idx], s_way, tip[idx])
             touching = segment[last] in (APPROACH, WRITE, LIFT)
-            s_f = _time_path(path, lim, cfg, float(st.tip_acceleration_mm_s2) if touching else 1e9)
+            s_f = _time_path(path, on_paper if touching else off_paper, cfg)
             qs = path(s_f)[:, :n]
-            planned = float(s_way[-1])
             over = _fractions(qs, lim, rate) / float(st.limit_fraction)
             stretch = 1.02 * max(over[0], math.sqrt(over[1]), math.cbrt(over[2]))
             if stretch > 1.02:  # the filter overshot: slow the whole piece, its geometry kept
                 times = _samples((len(s_f) - 1) / rate * stretch, rate)
                 s_f = np.interp(times / stretch, np.arange(len(s_f)) / rate, s_f)
                 qs = path(s_f)[:, :n]
-            timed = (len(qs) - 1) / rate
             wp = np.interp(s_f, s_way, np.asarray(idx, dtype=np.float64))
-        if timed > planned * 1.05 + 0.1 and kind == "path":
-            slowed.append(
-                {
-                    "segment": SEGMENTS[int(segment[last])],
-                    "stroke": int(stroke[last]),
-                    "planned_s": planned,
-                    "timed_s": timed,
-                }
-            )
         knot = np.zeros(len(qs), dtype=bool)
         if kind == "path":  # each program waypoint: the first sample at or past it
             hit = np.searchsorted(wp, np.asarray(idx, dtype=np.float64) - 1e-9)
@@ -346,7 +333,6 @@ def time_stream(
         knot=np.concatenate(parts["knot"]),
         rate_hz=rate,
         joint_names=tuple(model.joint_names),
-        slowed=tuple(slowed),
     )
 
 
