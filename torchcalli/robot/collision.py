@@ -29,7 +29,10 @@ REACH_M = 1.1
 TABLE_HALF_M = 0.05
 
 
-def checked_samples(q: np.ndarray, step_mm: float) -> np.ndarray:
+def checked_samples(
+    q: np.ndarray,  # (m, J) rad
+    step_mm: float,  # mm
+) -> np.ndarray:
     """Indices of the samples (m, J) rad to check so that between two of them no point of
     the arm moves more than ``step_mm`` (the first and last always)."""
     moved = np.concatenate(([0.0], np.cumsum(np.abs(np.diff(q, axis=0)).sum(-1)))) * REACH_M * 1e3

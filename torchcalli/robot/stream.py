@@ -253,7 +253,10 @@ def _fractions(q: np.ndarray, lim: Limits, rate: float) -> np.ndarray:
 
 
 def time_stream(
-    program: Program, q: np.ndarray, model: RobotModel, cfg: RobotConfig
+    program: Program,
+    q: np.ndarray,  # (K, J) rad
+    model: RobotModel,
+    cfg: RobotConfig,
 ) -> JointStream:
     """Time the joint path of a program into the 1 kHz stream.
 
@@ -342,7 +345,11 @@ def _where(stream: JointStream, k: int) -> str:
     return f"t = {float(stream.t[k]):.3f} s ({SEGMENTS[int(stream.segment[k])]}{of})"
 
 
-def check_stream(stream: JointStream, lim: Limits, fraction: float) -> dict:
+def check_stream(
+    stream: JointStream,
+    lim: Limits,
+    fraction: float,  # of each limit, in (0, 1]
+) -> dict:
     """Every sample within the position limits and ``fraction`` of the velocity,
     acceleration and jerk limits, by finite differences at the stream's rate with
     the robot at rest before and after (libfranka's own checks work the same way).
@@ -390,7 +397,12 @@ def _segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
     return np.linalg.norm(x - (a + u[:, None] * ab), axis=-1)
 
 
-def check_path(stream: JointStream, program: Program, model: RobotModel, tol_mm: float) -> float:
+def check_path(
+    stream: JointStream,
+    program: Program,
+    model: RobotModel,
+    tol_mm: float,  # mm
+) -> float:
     """The brush tip (FK of the stream) within ``tol_mm`` of the program's polyline while it
     writes: the distance to the waypoint step a sample is in, or to the steps either
     side of it.
