@@ -223,6 +223,18 @@ def test_script_without_a_result(tmp_path):
     assert len(done.stderr.strip().splitlines()) == 1 and not (tmp_path / "twin").exists()
 
 
+@pytest.mark.slow  # 30 s: the whole program of 二 simulated at 1 kHz
+def test_the_simulated_arm_can_run_the_robots_stream():
+    """twin.arm.stream: the arm runs the 1 kHz stream and the brush writes at its times."""
+    cfg = app()
+    result = initial("二", cfg)
+    ideal = ink(write_twin(result, TwinConfig(), cfg))
+    scan = write_twin(result, twin(arm={"stream": True}), cfg)
+    truth = scan.truth["arm"]
+    assert truth["stream"] and 0 < truth["writing_max_tracking_error_mm"] < 1.0
+    assert float(iou(ink(scan), ideal)) > 0.9
+
+
 def test_the_simulated_arm_moves_the_ink_more_at_higher_writing_speed():
     """The arm executes the program: its lag shifts the marks, more when writing faster."""
     lag = {"velocity_feedforward": 0.0, "max_tracking_error_mm": 40.0}

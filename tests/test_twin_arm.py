@@ -360,7 +360,7 @@ def test_arm_tracks_the_stream_better_than_the_waypoints():
     acceleration, keeps the tip nearer the written path than the waypoints joined
     by straight lines, whose velocity jumps at every one."""
     from torchcalli.robot.stream import time_stream
-    from torchcalli.twin.arm import stream_plan, waypoint_tips
+    from torchcalli.twin.arm import at_waypoints, stream_plan
 
     model, traj, pose = _plan("L", 20.0)
     cfg = RobotConfig(motion=MotionConfig(step_mm=1.0, safe_height_mm=10.0))
@@ -373,8 +373,9 @@ def test_arm_tracks_the_stream_better_than_the_waypoints():
     # measured: mean 0.053 against 0.075 mm, worst 0.49 against 0.67 mm (at the corner
     # the stream slows to robot.stream.tip_acceleration_mm_s2; the waypoints do not)
     assert after.mean() < 0.8 * before.mean() and after.max() < 0.8 * before.max()
-    # the achieved tip at the program's waypoints, for the rest of the twin
-    tips = waypoint_tips(on_stream, stream, traj.program)
+    # when and where the stream passes the program's waypoints, for the rest of the twin
+    t, tips = at_waypoints(on_stream, stream, traj.program)
     first = int(np.flatnonzero(stream.waypoint >= a)[0])
     np.testing.assert_array_equal(tips[a], on_stream.tip_paper[first])
-    assert tips.shape == (len(traj.t), 3)
+    assert t[a] == stream.t[first] and tips.shape == (len(traj.t), 3)
+    assert np.all(np.diff(t) >= 0) and t[-1] == stream.t[-1]

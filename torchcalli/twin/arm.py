@@ -56,11 +56,11 @@ __all__ = [
     "FRANKA_KP_NM_RAD",
     "ArmConfig",
     "ArmRun",
+    "at_waypoints",
     "execute",
     "mass_matrix",
     "stream_plan",
     "validate",
-    "waypoint_tips",
 ]
 
 #: Joint stiffness of libfranka's joint impedance example controller, Nm/rad.
@@ -520,17 +520,23 @@ def stream_plan(stream: JointStream, model: RobotModel, pose: Tensor) -> JointTr
     )
 
 
-def waypoint_tips(run: ArmRun, stream: JointStream, program: Program) -> np.ndarray:
-    """(K, 3) paper mm: the achieved tip of a stream run (:func:`stream_plan`) at each of the
-    program's K waypoints, the first sample at or past it; a transit's inner waypoints,
-    which the stream's joint moves leave, keep the program's tip."""
+def at_waypoints(
+    run: ArmRun, stream: JointStream, program: Program
+) -> tuple[np.ndarray, np.ndarray]:
+    """When the stream reaches each of the program's K waypoints, and where the arm's tip
+    then is: the first sample at or past the waypoint. A transit's inner waypoints, which
+    the stream's joint moves leave, keep the program's tip and a neighbouring piece's time.
+
+    Returns:
+        t (K,) s, non-decreasing, and tip (K, 3) paper mm.
+    """
     tip = program.position_paper.numpy().astype(np.float64).copy()
     rows = np.flatnonzero(~np.isnan(stream.waypoint))
     k = np.arange(len(program), dtype=np.float64)
-    hit = np.clip(np.searchsorted(stream.waypoint[rows], k - 1e-9), 0, rows.size - 1)
-    on = np.abs(stream.waypoint[rows[hit]] - k) < 1.0
-    tip[on] = run.tip_paper[rows[hit[on]]]
-    return tip
+    hit = rows[np.clip(np.searchsorted(stream.waypoint[rows], k - 1e-9), 0, rows.size - 1)]
+    on = np.abs(stream.waypoint[hit] - k) < 1.0
+    tip[on] = run.tip_paper[hit[on]]
+    return stream.t[hit], tip
 
 
 def _where(traj: JointTrajectory, k: int) -> str:

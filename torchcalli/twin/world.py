@@ -174,6 +174,7 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
     truth["schedule"] = schedule.to_dict()
     t0 = time.perf_counter()
     tip = program.position_paper.numpy().astype(np.float64)
+    t_tip = program.t.numpy()
     if cfg.arm.enabled:
         pose = paper_pose(app.robot.paper)
         if cfg.arm.stream:  # the 1 kHz stream a Panda is sent, its tip mapped to the waypoints
@@ -181,7 +182,7 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
 
             stream = time_stream(program, joints.q.numpy(), model, app.robot)
             run = arm.execute(arm.stream_plan(stream, model, pose), model, pose, cfg.arm)
-            tip = arm.waypoint_tips(run, stream, program)
+            t_tip, tip = arm.at_waypoints(run, stream, program)  # the brush sees its timing
             writing = stream.segment == WRITE
         else:
             run = arm.execute(joints, model, pose, cfg.arm)
@@ -204,7 +205,7 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
     )
     true_tip = calibration.to_true_paper(tip, cfg.calibration, size_mm)
     paths = stroke_paths(
-        program.t.numpy(),
+        t_tip,
         true_tip,
         program.segment.numpy(),
         program.stroke.numpy(),
