@@ -234,3 +234,16 @@ def test_real_characters_stay_within_the_limits(char, model):
     stream = time_stream(program, plan_joints(program, model, cfg.ik).q.numpy(), model, cfg)
     report = check_stream(stream, stream_limits(model, cfg), 0.9)
     assert max(max(v) for v in report.values()) <= 0.9
+
+
+def test_a_tighter_jerk_limit_slows_the_pieces_the_filter_cannot_smooth(planned, model, cfg):
+    """A fiftieth of the datasheet's jerk: toppra and the 30 ms filter overshoot it on the
+    descent, the stroke and the dip, and those pieces are slowed as a whole until every
+    sample is within 0.9 again; ruckig's transits meet it by themselves."""
+    program, q = planned
+    tight = dataclasses.replace(cfg, jerk_limit_rad_s3=[v / 50 for v in cfg.jerk_limit_rad_s3])
+    stream = time_stream(program, q.numpy(), model, tight)
+    report = check_stream(stream, stream_limits(model, tight), 0.9)
+    assert max(report["jerk"]) <= 0.9
+    default = time_stream(program, q.numpy(), model, cfg)
+    assert stream.duration > default.duration

@@ -177,8 +177,10 @@ def _constraints(lim: Limits, cfg: RobotConfig, tip: float) -> list:
     return [constraint.JointVelocityConstraint(vlim), constraint.JointAccelerationConstraint(alim)]
 
 
-def _time_path(path, constraints: list, cfg: RobotConfig) -> np.ndarray:
-    """The planned time s (m,) at the samples of one path piece: toppra, then the box filter."""
+def _time_path(path, constraints: list, cfg: RobotConfig, slow: float = 1.0) -> np.ndarray | None:
+    """The planned time s (m,) at the samples of one path piece: toppra's profile, played
+    ``slow`` times slower, then the box filter (None: toppra found no timing within the
+    limits)."""
     import toppra
 
     st = cfg.stream
@@ -195,12 +197,12 @@ def _time_path(path, constraints: list, cfg: RobotConfig) -> np.ndarray:
     algorithm = toppra.algorithm.TOPPRA(constraints, path, gridpoints=grid)
     sdd, sd, _ = algorithm.compute_parameterization(0.0, 0.0)
     if sd is None:
-        raise TorchcalliError("toppra found no timing of a path piece within the joint limits")
+        return None
     # constant path acceleration between gridpoints: dt = 2 ds / (sd_i + sd_i+1)
     sd = np.clip(sd, 0.0, None)
     ds = np.diff(grid)
     t_grid = np.concatenate(([0.0], np.cumsum(2 * ds / np.maximum(sd[:-1] + sd[1:], 1e-12))))
-    times = _samples(float(t_grid[-1]), rate)
+    times = _samples(float(t_grid[-1]) * slow, rate) / slow
     i = np.clip(np.searchsorted(t_grid, times, side="right") - 1, 0, len(ds) - 1)
     tau = times - t_grid[i]
     s_t = np.clip(grid[i] + sd[i] * tau + 0.5 * sdd[i] * tau**2, grid[i], grid[i + 1])
@@ -300,12 +302,20 @@ def time_stream(
             path = _path(q[idx], s_way, tip[idx])
             touching = segment[last] in (APPROACH, WRITE, LIFT)
             s_f = _time_path(path, on_paper if touching else off_paper, cfg)
+            if s_f is None:
+                of = f" of stroke {stroke[last]}" if stroke[last] >= 0 else ""
+                raise TorchcalliError(
+                    f"robot stream: toppra finds no timing of the {SEGMENTS[segment[last]]}{of} "
+                    f"(waypoints {idx[0]}-{last}) within the limits; raise "
+                    "robot.stream.plan_fraction or robot.stream.tip_acceleration_mm_s2"
+                )
             qs = path(s_f)[:, :n]
             over = _fractions(qs, lim, rate) / float(st.limit_fraction)
-            stretch = 1.02 * max(over[0], math.sqrt(over[1]), math.cbrt(over[2]))
+            # v, a scale as 1 / c and 1 / c^2 when played c times slower; so does a jerk of
+            # sampled steps in acceleration (a / dt), a smooth jerk as 1 / c^3
+            stretch = 1.02 * max(over[0], math.sqrt(over[1]), math.sqrt(over[2]))
             if stretch > 1.02:  # the filter overshot: slow the whole piece, its geometry kept
-                times = _samples((len(s_f) - 1) / rate * stretch, rate)
-                s_f = np.interp(times / stretch, np.arange(len(s_f)) / rate, s_f)
+                s_f = _time_path(path, on_paper if touching else off_paper, cfg, stretch)
                 qs = path(s_f)[:, :n]
             wp = np.interp(s_f, s_way, np.asarray(idx, dtype=np.float64))
         knot = np.zeros(len(qs), dtype=bool)
@@ -315,12 +325,18 @@ def time_stream(
         else:
             knot[::knot_every] = True
         knot[[0, -1]] = True
-        first = 0 if not parts["q"] else 1  # a piece starts where the previous one rests
-        parts["q"].append(qs[first:])
-        parts["segment"].append(np.full(len(qs) - first, segment[last]))
-        parts["stroke"].append(np.full(len(qs) - first, stroke[last]))
-        parts["waypoint"].append(wp[first:])
-        parts["knot"].append(knot[first:])
+        if parts["q"]:
+            # the join held for 3 samples: no 4-sample stencil of the jerk then spans two
+            # pieces, so the stream's finite differences are each piece's with the robot
+            # at rest around it (what the stretch above ensures); a shared sample would
+            # add the two pieces' jerks where they meet
+            qs, wp = np.concatenate((qs[:1], qs)), np.concatenate((wp[:1], wp))
+            knot = np.concatenate(([False], knot))
+        parts["q"].append(qs)
+        parts["segment"].append(np.full(len(qs), segment[last]))
+        parts["stroke"].append(np.full(len(qs), stroke[last]))
+        parts["waypoint"].append(wp)
+        parts["knot"].append(knot)
     qs = np.concatenate(parts["q"])
     dq = np.gradient(qs, 1.0 / rate, axis=0) if len(qs) > 1 else np.zeros_like(qs)
     dq[[0, -1]] = 0.0
