@@ -15,7 +15,13 @@ from torchcalli.robot.config import RobotConfig
 from torchcalli.robot.export import FILES, plan_stream, write_robot_outputs
 from torchcalli.robot.ik import plan_joints, solve_ik
 from torchcalli.robot.program import APPROACH, TRANSIT, WRITE, build_program
-from torchcalli.robot.stream import JointStream, check_stream, stream_limits, time_stream
+from torchcalli.robot.stream import (
+    JointStream,
+    check_path,
+    check_stream,
+    stream_limits,
+    time_stream,
+)
 from torchcalli.robot.urdf import load_robot
 from torchcalli.schedule import Schedule, ScheduleConfig
 
@@ -114,6 +120,16 @@ def test_stream_fk_follows_the_planned_tip_path(stream, planned, model):
     # it reaches the corner and both ends
     assert np.linalg.norm(tip - corner, axis=1).min() < 0.05
     assert np.linalg.norm(tip[[0, -1]] - np.stack((a, b)), axis=1).max() < 0.01
+
+
+def test_a_tip_off_the_path_is_refused_naming_the_time(stream, planned, model):
+    program, _ = planned
+    with pytest.raises(
+        TorchcalliError, match=r"mm off the planned path at t = [\d.]+ s \(write"
+    ) as e:
+        check_path(stream, program, model, tol_mm=1e-4)
+    assert len(str(e.value).splitlines()) == 1
+    assert check_path(stream, program, model, tol_mm=0.5) < 0.1
 
 
 def test_plan_stream_reports_the_checks(planned, model, cfg):

@@ -446,6 +446,7 @@ def check_path(
         raise TorchcalliError(
             f"robot stream: the brush tip is {off[first]:.3f} mm off the planned path at "
             f"{_where(stream, int(rows[first]))}, over robot.stream.path_tolerance_mm = "
-            f"{tol_mm:g}; lower robot.motion.step_mm or the stroke's sample spacing"
+            f"{tol_mm:g}: the spline through the stroke's samples rounds a sharp corner; "
+            "sample the strokes more densely (optimize.draw_samples) or raise the tolerance"
         )
     return float(off[worst])
