@@ -14,7 +14,14 @@ from torchcalli.robot.collision import check_transits
 from torchcalli.robot.config import RobotConfig
 from torchcalli.robot.export import FILES, plan_stream, write_robot_outputs
 from torchcalli.robot.ik import plan_joints, solve_ik
-from torchcalli.robot.program import APPROACH, TRANSIT, WRITE, build_program
+from torchcalli.robot.program import (
+    APPROACH,
+    TRANSIT,
+    WRITE,
+    build_program,
+    paper_pose,
+    paper_to_base,
+)
 from torchcalli.robot.stream import (
     JointStream,
     check_path,
@@ -144,18 +151,17 @@ def test_plan_stream_reports_the_checks(planned, model, cfg):
     assert slower["stroke"] == 0 and 1.0 < slower["timed_s"] / slower["planned_s"] < 1.2
 
 
-def transit_stream(model, cfg, target_paper_z_mm: float) -> JointStream:
-    """A ruckig transit from above the paper to the tip at paper depth ``target_paper_z_mm``."""
+def transit_stream(model, cfg, start_paper_mm, end_paper_mm) -> JointStream:
+    """A ruckig transit between two brush-tip points (3,) in the paper frame, mm."""
     program = build_program([corner_stroke()], cfg, schedule=Schedule.build(1))
-    pose = program.position[0].clone()
-    low = pose.clone()
-    low[2] -= 30.0 + target_paper_z_mm  # paper z is base -z on the flat table
-    q = solve_ik(model, torch.stack((pose, low)), program.rotation, cfg.ik).q
+    ends = torch.tensor([start_paper_mm, end_paper_mm], dtype=torch.float64)
+    position = paper_to_base(ends, paper_pose(cfg.paper))
+    q = solve_ik(model, position, program.rotation, cfg.ik).q
     one = dataclasses.replace(
         program,
         t=torch.tensor([0.0, 1.0], dtype=torch.float64),
-        position=torch.stack((pose, low)),
-        position_paper=program.position_paper[:2],
+        position=position,
+        position_paper=ends,
         segment=torch.tensor([TRANSIT, TRANSIT]),
         stroke=torch.tensor([0, 0]),
     )
@@ -163,15 +169,46 @@ def transit_stream(model, cfg, target_paper_z_mm: float) -> JointStream:
 
 
 def test_transit_through_the_table_is_refused(model, cfg):
-    # from 30 mm above the paper to 20 mm into the table
-    stream = transit_stream(model, cfg, target_paper_z_mm=20.0)
+    # from 30 mm above the paper to 20 mm into the table (paper z > 0: into it)
+    stream = transit_stream(model, cfg, [20.0, 40.0, -30.0], [60.0, 40.0, 20.0])
     with pytest.raises(
         TorchcalliError, match=r"the transit at t = [\d.]+ s brings .* the table"
     ) as e:
         check_transits(stream, model, cfg)
     assert len(str(e.value).splitlines()) == 1
     # the same move kept 10 mm above the paper passes
-    assert check_transits(transit_stream(model, cfg, -10.0), model, cfg)["checked_samples"] > 1
+    clear = transit_stream(model, cfg, [20.0, 40.0, -30.0], [60.0, 40.0, -10.0])
+    assert check_transits(clear, model, cfg)["checked_samples"] > 1
+
+
+def test_transit_into_the_ink_stone_is_refused(model, cfg):
+    # from above the stone's centre down to 5 mm below its ink surface
+    x, y = cfg.ink_stone.center_mm
+    z = cfg.ink_stone.surface_z_mm
+    stream = transit_stream(model, cfg, [x, y, z - 30.0], [x, y, z + 5.0])
+    with pytest.raises(TorchcalliError, match=r"brush tip [\d.]+ mm from the ink stone"):
+        check_transits(stream, model, cfg)
+
+
+def test_transit_folding_the_wrist_into_the_arm_is_refused(model, cfg):
+    # from home to a posture whose wrist (joint 6 at 0.09 rad) folds link 7 onto link 5
+    folded = np.array([0.0, -0.706, 0.0, -1.803, 0.0, 0.089, 0.785])
+    w = np.linspace(0.0, 1.0, 2001)[:, None]
+    q = (1 - w) * model.home.numpy() + w * folded
+    stream = JointStream(
+        t=np.arange(len(q)) / 1000.0,
+        q=q,
+        dq=np.gradient(q, 1e-3, axis=0),
+        ddq=np.zeros_like(q),
+        segment=np.full(len(q), TRANSIT),
+        stroke=np.zeros(len(q), dtype=np.int64),
+        waypoint=np.full(len(q), np.nan),
+        knot=np.zeros(len(q), dtype=bool),
+        rate_hz=1000.0,
+        joint_names=model.joint_names,
+    )
+    with pytest.raises(TorchcalliError, match=r"panda_link5 [\d.]+ mm from the arm's panda_link7"):
+        check_transits(stream, model, cfg)
 
 
 def test_a_limit_violation_names_the_joint_the_time_and_the_limit(stream, model, cfg):

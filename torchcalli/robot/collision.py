@@ -156,11 +156,15 @@ def check_transits(stream: JointStream, model: RobotModel, cfg: RobotConfig) -> 
                 ]
             if hits:
                 pt, what = min(hits, key=lambda h: h[0][8])
+                fix = (
+                    "move the paper (robot.paper.xyz_mm) or the posture (robot.home_rad)"
+                    if what.startswith("the arm's")
+                    else "raise robot.motion.safe_height_mm or move the ink stone"
+                )
                 raise TorchcalliError(
                     f"robot stream: the transit at t = {stream.t[k]:.3f} s brings "
                     f"{links[pt[3]]} {max(pt[8], 0.0) * 1e3:.1f} mm from {what}, under "
-                    f"robot.stream.clearance_mm = {clearance:g}; raise "
-                    "robot.motion.safe_height_mm or move the ink stone"
+                    f"robot.stream.clearance_mm = {clearance:g}; {fix}"
                 )
             # the brush: its tip above the table and, over the stone, above the ink
             flange, turn = p.getLinkState(body, hand, physicsClientId=cid)[4:6]
