@@ -92,7 +92,7 @@ def test_sharp_corner_is_continuous_and_within_the_limits(stream, model, cfg):
     assert (np.abs(np.diff(v, axis=0)) <= lim.acceleration * dt).all()
     assert (np.abs(np.diff(a, axis=0)) <= lim.jerk * dt).all()
     # it starts and ends at rest, and check_stream agrees
-    assert np.abs(stream.dq[[0, -1]]).max() == 0.0
+    assert np.abs(stream.dq[[0, -1]]).max() == np.abs(stream.ddq[[0, -1]]).max() == 0.0
     report = check_stream(stream, lim, 0.9)
     assert max(report["jerk"]) <= 0.9 and max(report["acceleration"]) <= 0.9
 

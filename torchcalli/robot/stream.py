@@ -71,7 +71,7 @@ class JointStream:
         t: (M,) s, sample k at k / rate_hz.
         q: (M, J) rad.
         dq: (M, J) rad/s, central differences of ``q`` (zero at both ends).
-        ddq: (M, J) rad/s^2, central differences of ``dq``.
+        ddq: (M, J) rad/s^2, central differences of ``dq`` (zero at both ends).
         segment: (M,) index into :data:`~torchcalli.robot.program.SEGMENTS`.
         stroke: (M,) the stroke a sample writes or leads to; -1 for the return.
         waypoint: (M,) fractional index of the program waypoint a sample is at
@@ -341,6 +341,7 @@ def time_stream(
     dq = np.gradient(qs, 1.0 / rate, axis=0) if len(qs) > 1 else np.zeros_like(qs)
     dq[[0, -1]] = 0.0
     ddq = np.gradient(dq, 1.0 / rate, axis=0) if len(qs) > 1 else np.zeros_like(qs)
+    ddq[[0, -1]] = 0.0  # at rest: the one-sided difference there is no acceleration
     return JointStream(
         t=np.arange(len(qs)) / rate,
         q=qs,
