@@ -47,7 +47,8 @@ from torch import Tensor
 from torchcalli.checks import check_enabled, check_ranges
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.ik import JointTrajectory
-from torchcalli.robot.program import SEGMENTS
+from torchcalli.robot.program import SEGMENTS, Program
+from torchcalli.robot.stream import JointStream
 from torchcalli.robot.urdf import RobotModel
 
 __all__ = [
@@ -55,8 +56,10 @@ __all__ = [
     "FRANKA_KP_NM_RAD",
     "ArmConfig",
     "ArmRun",
+    "at_waypoints",
     "execute",
     "mass_matrix",
+    "stream_plan",
     "validate",
 ]
 
@@ -85,6 +88,11 @@ class ArmConfig:
     """
 
     enabled: bool = False  # execute the plan on the simulated arm (else the tip is exact)
+    # run the robot's 1 kHz stream (torchcalli.robot.stream: continuous velocity and
+    # acceleration, what a Panda would be sent) instead of the IK waypoints joined by
+    # straight lines; off by default: the sim2real catalog's tracking lag is fitted to
+    # the waypoints
+    stream: bool = False
     # joint stiffness Kp, Nm/rad; default: libfranka's joint impedance example, a
     # well-tuned servo: on 思 at 20 mm/s the tip is 0.3 mm off on average while
     # writing, ~1 mm where the plan turns sharply (measured on the URDF's inertias)
@@ -169,6 +177,8 @@ def validate(cfg: ArmConfig) -> None:
     pybullet step and a row of the arrays (1e12 Hz asked for terabytes).
     """
     check_enabled("twin.arm", cfg)
+    if not isinstance(cfg.stream, bool | np.bool_):
+        raise TorchcalliError(f"twin.arm.stream = {cfg.stream!r}: use true or false")
     check_ranges(
         "twin.arm",
         cfg,
@@ -487,6 +497,60 @@ def mass_matrix(model: RobotModel, q: np.ndarray) -> np.ndarray:
         return arm.mass(q)
     finally:
         arm.close()
+
+
+def stream_plan(stream: JointStream, model: RobotModel, pose: Tensor) -> JointTrajectory:
+    """The 1 kHz stream as a plan :func:`execute` runs: one waypoint a sample, each with the
+    brush tip the stream commands (its forward kinematics) as the target.
+
+    Args:
+        stream: the robot's stream (:func:`torchcalli.robot.stream.time_stream`).
+        model: the robot it was timed for.
+        pose: (4, 4) paper frame in the base frame, mm.
+    Returns:
+        A :class:`JointTrajectory` of M waypoints 1 / rate_hz apart.
+    """
+    q = torch.from_numpy(stream.q)
+    T = model.fk(q)
+    pose = torch.as_tensor(pose, dtype=torch.float64)
+    tip = T[:, :3, 3]
+    program = Program(
+        t=torch.from_numpy(stream.t),
+        position=tip,
+        position_paper=(tip - pose[:3, 3]) @ pose[:3, :3],
+        rotation=T[0, :3, :3],
+        segment=torch.from_numpy(stream.segment),
+        stroke=torch.from_numpy(stream.stroke),
+    )
+    zeros = torch.zeros(len(stream.t), dtype=torch.float64)
+    return JointTrajectory(
+        program=program,
+        q=q,
+        velocity=torch.from_numpy(stream.dq),
+        position_error_mm=zeros,
+        orientation_error_deg=zeros,
+        time_scale=torch.ones_like(zeros),
+        joint_names=tuple(stream.joint_names),
+    )
+
+
+def at_waypoints(
+    run: ArmRun, stream: JointStream, program: Program
+) -> tuple[np.ndarray, np.ndarray]:
+    """When the stream reaches each of the program's K waypoints, and where the arm's tip
+    then is: the first sample at or past the waypoint. A transit's inner waypoints, which
+    the stream's joint moves leave, keep the program's tip and a neighbouring piece's time.
+
+    Returns:
+        t (K,) s, non-decreasing, and tip (K, 3) paper mm.
+    """
+    tip = program.position_paper.numpy().astype(np.float64).copy()
+    rows = np.flatnonzero(~np.isnan(stream.waypoint))
+    k = np.arange(len(program), dtype=np.float64)
+    hit = rows[np.clip(np.searchsorted(stream.waypoint[rows], k - 1e-9), 0, rows.size - 1)]
+    on = np.abs(stream.waypoint[hit] - k) < 1.0
+    tip[on] = run.tip_paper[hit[on]]
+    return stream.t[hit], tip
 
 
 def _where(traj: JointTrajectory, k: int) -> str:
