@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import hashlib
 import os
 import re
 import shutil
@@ -38,7 +37,7 @@ from torch import Tensor
 
 from torchcalli.canvas import GLYPH_TOP, GLYPH_UNITS, Canvas
 from torchcalli.errors import TorchcalliError
-from torchcalli.io import parse_json, read_json
+from torchcalli.io import file_digest, parse_json, read_json
 
 __all__ = [
     "Character",
@@ -382,14 +381,6 @@ def load_character(name: str | int, source: str | os.PathLike | None = None) -> 
 # --------------------------------------------------------------------------- fetch
 
 
-def _sha1(path: Path) -> str:
-    h = hashlib.sha1()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def fetch(
     tarball: str | os.PathLike | None = None,
     *,
@@ -428,7 +419,7 @@ def fetch(
             tgz = Path(tarball)
             if not tgz.is_file():
                 raise TorchcalliError(f"tarball {tgz} does not exist")
-        got = _sha1(tgz)
+        got = file_digest(tgz, "sha1")
         if got != sha1:
             raise TorchcalliError(f"{tgz.name}: sha1 {got} does not match the expected {sha1}")
         unpack = tmp / FETCHED_NAME

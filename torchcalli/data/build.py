@@ -21,7 +21,6 @@ header's metadata holds its metrics (``Result.metrics``) as JSON under ``U+XXXX`
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import resource
@@ -48,7 +47,7 @@ from torchcalli.chars import (
 from torchcalli.checks import check_ranges
 from torchcalli.config import AppConfig
 from torchcalli.errors import TorchcalliError, first_line
-from torchcalli.io import atomic_write, atomic_write_text, parse_json, read_json
+from torchcalli.io import atomic_write, atomic_write_text, file_digest, parse_json, read_json
 
 INDEX = "index.jsonl"
 SETTINGS = "settings.json"
@@ -292,14 +291,6 @@ def _row_problem(row) -> str | None:
     return None
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def check_shards(out: str | os.PathLike, rows: list[dict]) -> dict[str, str]:
     """The shards of ``rows`` that cannot be trusted, each with why (``is missing``,
     ``is damaged: ...``).
@@ -322,7 +313,7 @@ def check_shards(out: str | os.PathLike, rows: list[dict]) -> dict[str, str]:
             bad[shard] = "is missing"
             continue
         recorded = {r.get("sha256") for r in its} - {None}
-        if recorded and recorded != {_sha256(path)}:
+        if recorded and recorded != {file_digest(path)}:
             bad[shard] = "is damaged: its sha256 is not the one the index recorded"
             continue
         try:
@@ -598,7 +589,7 @@ def _write_shard(out: Path, k: int, items: list[dict], rows: list[dict]) -> list
     sha = None
     if tensors:
         atomic_write(out / name, lambda p: save_file(tensors, str(p), metadata=meta))
-        sha = _sha256(out / name)  # what resume and loader check it against
+        sha = file_digest(out / name)  # what resume and loader check it against
     new = [
         {
             **i["row"],
