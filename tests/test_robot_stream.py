@@ -32,9 +32,6 @@ from torchcalli.robot.stream import (
 from torchcalli.robot.urdf import load_robot
 from torchcalli.schedule import Schedule, ScheduleConfig
 
-pytest.importorskip("toppra")
-pytest.importorskip("ruckig")
-
 
 def corner_stroke() -> torch.Tensor:
     """An L in paper mm, a sample every 0.5 mm, turning 90 degrees at (60, 40)."""

@@ -34,10 +34,12 @@ def is_number(v: object, integer: bool = False) -> bool:
     return ok and (isinstance(v, INTEGER) or math.isfinite(v))  # a huge int: no float
 
 
-def check_enabled(prefix: str, cfg: Any) -> None:
-    """``cfg.enabled`` must be true or false."""
-    if not isinstance(cfg.enabled, bool | np.bool_):
-        raise TorchcalliError(f"{prefix}.enabled = {cfg.enabled!r}: use true or false")
+def check_enabled(prefix: str, cfg: Any, names: tuple[str, ...] = ("enabled",)) -> None:
+    """Each switch in ``names`` (``cfg.enabled``) must be true or false."""
+    for name in names:
+        v = getattr(cfg, name)
+        if not isinstance(v, bool | np.bool_):
+            raise TorchcalliError(f"{prefix}.{name} = {v!r}: use true or false")
 
 
 def check_ranges(

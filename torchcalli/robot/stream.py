@@ -243,15 +243,19 @@ def _time_transit(
     return out
 
 
+def _derivatives(q: np.ndarray, rate: float) -> list[np.ndarray]:
+    """|velocity|, |acceleration| and |jerk| (m + 4 - order, J) of the samples (m, J),
+    at rest before and after, by finite differences at ``rate``."""
+    padded = np.concatenate((q[:1], q[:1], q, q[-1:], q[-1:]))
+    return [np.abs(np.diff(padded, n=order, axis=0)) * rate**order for order in (1, 2, 3)]
+
+
 def _fractions(q: np.ndarray, lim: Limits, rate: float) -> np.ndarray:
     """(3,) the largest fraction of the velocity, acceleration and jerk limits that
     the samples (m, J), at rest before and after, reach by finite differences."""
-    padded = np.concatenate((q[:1], q[:1], q, q[-1:], q[-1:]))
-    out = []
-    for order, limit in ((1, lim.velocity), (2, lim.acceleration), (3, lim.jerk)):
-        d = np.diff(padded, n=order, axis=0) * rate**order
-        out.append(float((np.abs(d) / limit).max()))
-    return np.array(out)
+    limits = (lim.velocity, lim.acceleration, lim.jerk)
+    pairs = zip(_derivatives(q, rate), limits, strict=True)
+    return np.array([float((d / limit).max()) for d, limit in pairs])
 
 
 def time_stream(
@@ -385,14 +389,16 @@ def check_stream(
             f"robot stream: {names[j]} is at {q[k, j]:.4f} rad at {_where(stream, k)}, "
             f"outside its limits [{lim.lower[j]:.4f}, {lim.upper[j]:.4f}] rad"
         )
-    padded = np.concatenate((q[:1], q[:1], q, q[-1:], q[-1:]))
     report = {}
-    for order, name, unit, limit in (
-        (1, "velocity", "rad/s", lim.velocity),
-        (2, "acceleration", "rad/s^2", lim.acceleration),
-        (3, "jerk", "rad/s^3", lim.jerk),
+    for (order, name, unit, limit), d in zip(
+        (
+            (1, "velocity", "rad/s", lim.velocity),
+            (2, "acceleration", "rad/s^2", lim.acceleration),
+            (3, "jerk", "rad/s^3", lim.jerk),
+        ),
+        _derivatives(q, rate),
+        strict=True,
     ):
-        d = np.abs(np.diff(padded, n=order, axis=0)) * rate**order
         ratio = d / limit
         over = ratio > fraction
         if over.any():

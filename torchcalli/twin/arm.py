@@ -176,9 +176,7 @@ def validate(cfg: ArmConfig) -> None:
     1 kHz, 20 kHz is finer than any stable servo needs, and every step is one
     pybullet step and a row of the arrays (1e12 Hz asked for terabytes).
     """
-    check_enabled("twin.arm", cfg)
-    if not isinstance(cfg.stream, bool | np.bool_):
-        raise TorchcalliError(f"twin.arm.stream = {cfg.stream!r}: use true or false")
+    check_enabled("twin.arm", cfg, ("enabled", "stream"))
     check_ranges(
         "twin.arm",
         cfg,
