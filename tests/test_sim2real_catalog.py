@@ -42,8 +42,21 @@ FIELDS = ("root", "direction", "width", "length")
 #: A test point of every effect, away from kinks (tau > 0, sigma > 0, no clamp active).
 TEST_POINT = {
     "tracking_lag": {"time_scale": 1.5, "damping_scale": 1.2, "feedforward": 0.3},
-    "height_offset": {"height_mm": 0.4, "tilt_x": 1.0, "tilt_y": -0.5},
-    "ink_depletion": {"onset_mm2": 50.0, "rate_per_100mm2": 1.0},
+    "path_lag": {"time_s": 0.08, "second_s": 0.04, "delay_s": 0.033, "height": 0.7, "carried": 0.6},
+    "height_offset": {
+        "height_mm": 0.4,
+        "tilt_x": 1.0,
+        "tilt_y": -0.5,
+        "bow_x_mm": 0.6,
+        "bow_y_mm": -0.4,
+    },
+    "ink_depletion": {
+        "onset_mm2": 50.0,
+        "rate_per_100mm2": 1.0,
+        "power": 1.3,
+        "by_area": 0.6,
+        "lighten": 0.4,
+    },
     "paper_bleed": {"sigma_mm": 0.6, "gain": 0.2},
     "width_scale": {"scale": 1.15},
     "registration": {"shift_x_mm": 1.5, "shift_y_mm": -1.0, "rotation_deg": 2.0, "scale": 1.03},

@@ -63,6 +63,9 @@ class DiagnoseConfig:
             writing without an effect, through a noisy scan, overlaps 0.992-0.994 (the
             50 embedded characters, and the validation's seeds 2 and 3); the faintest
             paper bleed of those seeds 0.971-0.979.
+        none_shrink: ... unless an effect shrinks the held-out gap by at least this:
+            then the gap is the effect's, however small (ink that lightens changes the
+            gray of the strokes more than their contours).
         close_call: when the runner-up single effect scores within this factor of the
             best, the two are fitted again on a raster twice as fine and that fit
             decides (1: never): a sheet 0.5-0.9 mm high and a 0.35 mm bleed both
@@ -83,6 +86,7 @@ class DiagnoseConfig:
     param_penalty: float = 0.05
     max_effects: int = 3
     none_iou: float = 0.985
+    none_shrink: float = 0.8
     close_call: float = 2.5
     prior: float = 1.0
     candidates: list[str] = field(default_factory=list)
@@ -105,6 +109,7 @@ class DiagnoseConfig:
                 "param_penalty": (0.0, 10.0, True, True),
                 "max_effects": (1, len(CATALOG), True, True),
                 "none_iou": fraction,
+                "none_shrink": (0.0, 1.0, True, True),
                 "close_call": (1.0, 100.0, True, True, "(1: never)"),
                 "prior": (0.0, 100.0, True, True),
                 "max_iters": (1, 1000, True, True),
@@ -337,7 +342,7 @@ def select_effects(
     rounds = [[_fit_dict(f) for f in singles]]
     ranked = sorted(singles, key=lambda f: f.score(cfg.param_penalty))
     best = ranked[0]
-    within_noise = iou_registered >= cfg.none_iou
+    within_noise = iou_registered >= cfg.none_iou and best.shrink < cfg.none_shrink
     close = None
     if (
         finer is not None

@@ -12,22 +12,32 @@ are held there by the solver, so one forward pass serves every hypothesis:
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor
 
 from torchcalli.canvas import Canvas
 from torchcalli.footprint import Footprint
-from torchcalli.render import SplatConfig, render_footprint
+from torchcalli.render import (
+    SplatConfig,
+    Splats,
+    as_splat_config,
+    footprint_splats,
+    rasterize,
+    render_footprint,
+)
 from torchcalli.robot.config import RobotConfig
 from torchcalli.schedule import Schedule
-from torchcalli.sim2real.catalog import CATALOG, Effect, Written
+from torchcalli.sim2real.catalog import CATALOG, Effect, Marks, Written
 from torchcalli.simulate import simulate
 
 __all__ = ["Layout", "Scene", "render"]
 
 _FIELDS = ("root", "direction", "width", "length")
+#: Density scale of the faint drawing that weighs lightness (a mark's peak density
+#: is about 1e5, so its faint density stays far below 1).
+FAINT = 1e-12
 
 
 @dataclass(frozen=True)
@@ -194,15 +204,35 @@ def _strokes(scene: Scene, layout: Layout, theta: Tensor, stroke: Tensor, moved:
         if effect.stage == "footprint":
             fp = effect.footprint(fp, points, theta[:, sl], written)
     # one stroke's rows at a time: the rasteriser sizes every window by the batch's
-    # largest mark, and a stroke's marks are alike (2.7x faster on 思, the same ink)
+    # largest mark, and a stroke's marks are alike
     order = torch.argsort(stroke, stable=True)
-    images = [
-        render_footprint(
-            Footprint(fp.shape, *(getattr(fp, k)[rows] for k in _FIELDS)),
-            scene.canvas,
-            scene.splat,
-        )
-        for rows in order.split(torch.bincount(stroke[order]).tolist())
-        if len(rows)
-    ]
+    light = fp.lightness if isinstance(fp, Marks) else None
+    images = []
+    for rows in order.split(torch.bincount(stroke[order]).tolist()):
+        if len(rows):
+            marks = Footprint(fp.shape, *(getattr(fp, k)[rows] for k in _FIELDS))
+            image = render_footprint(marks, scene.canvas, scene.splat)
+            if light is not None:
+                image = image * _lightness(marks, light[rows], scene.canvas, scene.splat)
+            images.append(image)
     return torch.cat(images)[torch.argsort(order)]
+
+
+def _lightness(marks: Footprint, lightness: Tensor, canvas: Canvas, splat) -> Tensor:
+    """(n, H, W) the lightness of marks (n, M) at each pixel: the marks' lightness
+    weighted by their ink density there. The marks are drawn a second time, faint
+    enough (their density times FAINT) that Beer-Lambert stays linear, and once
+    more with each density times its mark's lightness."""
+    cfg = as_splat_config(splat)
+    faint = replace(cfg, cutoff=cfg.cutoff * FAINT)  # the same windows
+    splats = footprint_splats(marks, cfg)
+    per_mark = splats.amplitude.shape[1] // marks.width.shape[1]
+    weight = lightness.repeat_interleave(per_mark, dim=1)
+
+    def density(scale: Tensor) -> Tensor:
+        amp = splats.amplitude * FAINT * scale
+        ink = rasterize(Splats(splats.means, splats.axis, splats.sigma, amp), canvas, faint)
+        return -torch.log1p(-ink)
+
+    total = density(torch.ones_like(weight))
+    return torch.where(total > 0, density(weight) / total.clamp_min(1e-300), 1.0)

@@ -1,12 +1,13 @@
-"""Blind validation of the diagnosis on the writing twin.
+"""Blind validation of the diagnosis, on the writing twin and on families of effect forms.
 
-Each trial draws a character (outside the ones the diagnosis was tuned on), one
-effect of the twin (or none, or the bristle brush, which the catalog does not
-model) at a random strength, writes the optimised character in that world,
-diagnoses the scan without reading the twin's truth, and, when the verdict names
-effects the optimiser can plan for, optimises again with them
-(``sim2real.effects``), writes that plan in the same world and compares both
-writings with the reference glyph.
+Each trial draws a character (outside the ones the diagnosis was tuned on) and a
+world: one effect of the twin (or none, or the bristle brush, which the catalog
+does not model), or one form of an effect family written apart from both the
+twin and the catalog (:mod:`torchcalli.sim2real.families`), at a random
+strength. It writes the optimised character in that world, diagnoses the scan
+without reading the world's truth, and, when the verdict names effects the
+optimiser can plan for, optimises again with them (``sim2real.effects``), writes
+that plan in the same world and compares both writings with the reference glyph.
 """
 
 from __future__ import annotations
@@ -26,28 +27,34 @@ from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
 from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
 from torchcalli.optimize import composite, iou, optimize_loaded, setup
-from torchcalli.sim2real import where
+from torchcalli.sim2real import families, where
 from torchcalli.sim2real.diagnose import NONE, UNEXPLAINED, DiagnoseConfig
 from torchcalli.sim2real.run import diagnose, observed_ink
+from torchcalli.simulate import as_brush
 from torchcalli.traj import MAX_ORDER, MIN_ORDER
 from torchcalli.twin import TwinConfig, write_twin
 
-__all__ = ["EXPECTED", "TUNED", "ValidateConfig", "draw_world", "summarise", "trial"]
+__all__ = ["EXPECTED", "SOURCES", "TUNED", "ValidateConfig", "draw_world", "summarise", "trial"]
 
-#: The twin's effects and the catalog effect that explains each (None: outside it).
+#: The twin's effects and the catalog effects that explain each (None: outside it):
+#: either lag names the arm's.
 EXPECTED = {
-    "arm": "tracking_lag",
-    "calibration": "height_offset",
-    "ink": "ink_depletion",
-    "paper": "paper_bleed",
-    "scan": "registration",
-    "none": NONE,
+    "arm": ("tracking_lag", "path_lag"),
+    "calibration": ("height_offset",),
+    "ink": ("ink_depletion",),
+    "paper": ("paper_bleed",),
+    "scan": ("registration",),
+    "none": (NONE,),
     "bristles": None,
 }
 #: Characters the diagnosis' settings were looked at on: never drawn.
 TUNED = "思我永三一二大"
 #: A verdict naming a catalog effect that shrinks the held-out gap this much is confident.
 CONFIDENT = 0.5
+#: Where a trial's world comes from.
+SOURCES = ("twin", "families", "both")
+#: The families in the order trials take them.
+FAMILY_ORDER = tuple(families.FAMILIES)
 
 
 @dataclass
@@ -59,6 +66,8 @@ class ValidateConfig:
     chars: str = ""  # empty: the embedded characters of at most max_strokes, minus TUNED
     max_strokes: int = 10
     effects: list[str] = field(default_factory=lambda: list(EXPECTED))
+    source: str = "twin"  # twin, families, or both (trials of each)
+    forms: list[str] = field(default_factory=lambda: list(families.FORMS))
     diagnose: DiagnoseConfig = field(default_factory=DiagnoseConfig)
     # the optimiser's settings for each trial: fewer orders and iterations than the
     # main job, the same model
@@ -85,6 +94,17 @@ class ValidateConfig:
             raise TorchcalliError(
                 f"unknown twin effect {unknown[0]!r}: use some of {', '.join(EXPECTED)}"
             )
+        if self.source not in SOURCES:
+            raise TorchcalliError(
+                f"validate.source must be one of {', '.join(SOURCES)}, got {self.source!r}"
+            )
+        unknown = sorted(set(self.forms) - set(families.FORMS))
+        if unknown:
+            raise TorchcalliError(
+                f"unknown effect form {unknown[0]!r}: use some of {', '.join(families.FORMS)}"
+            )
+        if not self.forms:
+            raise TorchcalliError("validate.forms is empty: give at least one effect form")
         self.diagnose.check("validate.diagnose")
 
 
@@ -161,28 +181,64 @@ def _app(cfg: ValidateConfig, effects: str | None = None) -> AppConfig:
 
 
 def _reference_iou(scan, character, app: AppConfig) -> float:
-    """IoU of a twin scan with the reference glyph after registering it (512 px)."""
+    """IoU of a scan (uint8, or a twin scan) with the reference glyph after registering
+    it (512 px)."""
     canvas = Canvas(size_mm=app.canvas.size_mm, pixels=app.canvas.eval_pixels)
     glyph = composite(character.stroke_masks(canvas)).numpy()
-    reg = where.register(observed_ink(scan.observed), glyph, canvas.size_mm, min_iou=0.1)
+    scan = getattr(scan, "observed", scan)
+    reg = where.register(observed_ink(scan), glyph, canvas.size_mm, min_iou=0.1)
     return float(iou(torch.from_numpy(reg.aligned), torch.from_numpy(glyph)))
 
 
-def trial(index: int, cfg: ValidateConfig, pool: list[str], tmp_dir) -> dict:
-    """One blind trial; returns its row."""
-    rng = np.random.default_rng([cfg.seed, index])
-    effect = cfg.effects[index % len(cfg.effects)]
-    char = str(rng.choice(pool))
-    world, strength = draw_world(effect, rng)
+def _family_world(result, app: AppConfig) -> families.World:
+    canvas = Canvas(size_mm=app.canvas.size_mm, pixels=app.canvas.eval_pixels)
+    return families.World(
+        result.trajectory.detach().cpu().double(),
+        result.schedule,
+        as_brush(app.brush),
+        canvas,
+        app.splat,
+        float(app.robot.motion.approach_speed_mm_s),
+    )
+
+
+def _draw_form(index: int, cfg: ValidateConfig, rng: np.random.Generator) -> str:
+    """The form of trial ``index``: the families in turn, a form of it at random."""
+    present = [f for f in FAMILY_ORDER if any(families.FORMS[n].family == f for n in cfg.forms)]
+    family = present[index % len(present)]
+    return str(rng.choice([n for n in cfg.forms if families.FORMS[n].family == family]))
+
+
+def trial(index: int, cfg: ValidateConfig, pool: list[str], tmp_dir, source: str = "twin") -> dict:
+    """One blind trial of a world from ``source`` (twin or families); returns its row."""
+    rng = np.random.default_rng([cfg.seed, index] + ([1] if source == "families" else []))
+    if source == "twin":
+        effect = cfg.effects[index % len(cfg.effects)]
+        char = str(rng.choice(pool))
+        world, strength = draw_world(effect, rng)
+        expected = EXPECTED[effect]
+    else:
+        effect = _draw_form(index, cfg, rng)
+        char = str(rng.choice(pool))
+        strength = families.FORMS[effect].strength(rng)
+        expected = families.FAMILIES[families.FORMS[effect].family]
+    expected = None if expected is None else list(expected)
     character = load_character(char)
     t0 = time.perf_counter()
     app = _app(cfg)
     result = optimize_loaded([character], setup(app))[0]
-    scan = write_twin(result, world, app, seed=index)
-    row = {"trial": index, "char": char, "effect": effect, "strength": strength}
-    row["expected"] = EXPECTED[effect]
+
+    def write(res):
+        if source == "twin":
+            return write_twin(res, world, app, seed=index)
+        return families.write(effect, _family_world(res, app), strength, seed=index)
+
+    scan = write(result)
+    row = {"trial": index, "source": source, "char": char, "effect": effect}
+    row["strength"] = strength
+    row["expected"] = expected
     try:
-        d = diagnose(result, app, observed_ink(scan.observed), cfg.diagnose)
+        d = diagnose(result, app, observed_ink(getattr(scan, "observed", scan)), cfg.diagnose)
     except TorchcalliError as exc:  # e.g. registration failed: a verdict of its own
         row.update(primary="error", effects=[], shrink=None, error=str(exc))
         row["time_s"] = time.perf_counter() - t0
@@ -210,7 +266,7 @@ def trial(index: int, cfg: ValidateConfig, pool: list[str], tmp_dir) -> dict:
         path.write_text(save_effects(plannable), encoding="utf-8")
         adapted_app = _app(cfg, str(path))
         adapted = optimize_loaded([character], setup(adapted_app))[0]
-        rescan = write_twin(adapted, world, app, seed=index)
+        rescan = write(adapted)
         row["iou_reference"] = {
             "unadapted": _reference_iou(scan, character, app),
             "adapted": _reference_iou(rescan, character, app),
@@ -222,20 +278,21 @@ def trial(index: int, cfg: ValidateConfig, pool: list[str], tmp_dir) -> dict:
 def summarise(rows: list[dict]) -> dict:
     """Confusion matrix, accuracy, misattribution, shrink and re-planning figures."""
     labels = sorted({r["primary"] for r in rows})
+    worlds = list(dict.fromkeys([*EXPECTED, *families.FORMS]))
     confusion = {
         e: {lab: sum(1 for r in rows if r["effect"] == e and r["primary"] == lab) for lab in labels}
-        for e in EXPECTED
+        for e in worlds
         if any(r["effect"] == e for r in rows)
     }
-    covered = [r for r in rows if r["expected"] not in (None, NONE)]
-    correct = [r for r in covered if r["primary"] == r["expected"]]
+    covered = [r for r in rows if r["expected"] not in (None, [NONE])]
+    correct = [r for r in covered if r["primary"] in r["expected"]]
     outside = [r for r in rows if r["expected"] is None]
     confident = [
         r
         for r in outside
         if r["primary"] not in (NONE, UNEXPLAINED, "error") and (r["shrink"] or 0) >= CONFIDENT
     ]
-    nones = [r for r in rows if r["expected"] == NONE]
+    nones = [r for r in rows if r["expected"] == [NONE]]
     shrinks = [r["shrink"] for r in correct if r["shrink"] is not None]
     replanned = [r for r in rows if "iou_reference" in r]
     closer = [

@@ -38,6 +38,7 @@ __all__ = [
     "STAGES",
     "Effect",
     "EffectBrush",
+    "Marks",
     "Param",
     "Written",
     "fitted_effects",
@@ -70,6 +71,19 @@ class Param:
     upper: float
     scale: float
     unit: str = ""
+
+
+@dataclass(frozen=True)
+class Marks(Footprint):
+    """Marks whose ink may be lighter than solid, for effects that thin the ink.
+
+    Attributes:
+        lightness: (N, M) the ink of each mark as a share of solid (None: solid).
+            Only the diagnosis model draws it; the optimiser's brush cannot make up
+            for it.
+    """
+
+    lightness: Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -142,6 +156,7 @@ CATALOG: dict[str, Effect] = {}
 
 _MODULES = (
     "tracking_lag",
+    "path_lag",
     "height_offset",
     "ink_depletion",
     "paper_bleed",

@@ -10,9 +10,10 @@ densely the stroke is sampled. A lifted brush still paints nothing.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import torch
 
-from torchcalli.footprint import Footprint
 from torchcalli.sim2real.catalog import Effect, Param, Written, register
 
 
@@ -37,4 +38,4 @@ class BrushResponse(Effect):
         zero = torch.zeros_like(fp.width)
         width = torch.where(lifted, zero, _lag(fp.width, k))
         length = torch.where(lifted, zero, _lag(fp.length, k))
-        return Footprint(fp.shape, fp.root, fp.direction, width, length)
+        return replace(fp, width=width, length=length)

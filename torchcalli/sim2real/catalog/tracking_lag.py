@@ -95,7 +95,7 @@ def servo_of(robot: RobotConfig | None) -> Servo:
     return _SERVOS[key]
 
 
-def _interp(t: torch.Tensor, y: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+def interp_path(t: torch.Tensor, y: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
     """(N, K, 3) samples at times t (N, K) -> (N, m, 3) at times grid (N, m), linearly;
     held at the ends."""
     n, k = t.shape
@@ -135,7 +135,7 @@ def executed(points: torch.Tensor, theta: torch.Tensor, written: Written) -> tor
     t = sample_times(points, written.speed_mm_s)  # (N, M) s
     count = int(math.ceil(float(t[:, -1].max()) / STEP_S)) + 1
     grid = torch.arange(count, dtype=points.dtype) * STEP_S
-    command = _interp(t, points, grid[None].expand(n, count))  # (N, G, 3)
+    command = interp_path(t, points, grid[None].expand(n, count))  # (N, G, 3)
     descent = points.new_tensor([0.0, 0.0, written.lift_speed_mm_s]) @ to_joints.T  # (J,)
     velocity = torch.cat(
         (descent.expand(n, 1, j), ((command[:, 1:] - command[:, :-1]) / STEP_S) @ to_joints.T),
@@ -150,7 +150,7 @@ def executed(points: torch.Tensor, theta: torch.Tensor, written: Written) -> tor
         state = torch.einsum("nij,nj->ni", step, state + kick[:, k]) + forcing[:, k]
         errors.append(state[:, :j])
     tip_error = torch.stack(errors, dim=1) @ tip.T  # (N, G, 3) mm
-    return _interp(grid[None].expand(n, count), command - tip_error, t)
+    return interp_path(grid[None].expand(n, count), command - tip_error, t)
 
 
 @register

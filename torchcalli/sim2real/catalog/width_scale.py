@@ -7,7 +7,8 @@ or narrower, at every press depth.
 
 from __future__ import annotations
 
-from torchcalli.footprint import Footprint
+from dataclasses import replace
+
 from torchcalli.sim2real.catalog import Effect, Param, Written, register
 
 
@@ -19,4 +20,4 @@ class WidthScale(Effect):
     params = (Param("scale", 1.0, 1.0, 0.3, 3.0, 0.2, ""),)
 
     def footprint(self, fp, points, theta, written: Written):
-        return Footprint(fp.shape, fp.root, fp.direction, fp.width * theta[:, :1], fp.length)
+        return replace(fp, width=fp.width * theta[:, :1])

@@ -1,0 +1,169 @@
+"""The effect families of the validation: written apart, and named by the diagnosis."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from tests.conftest import REPO
+from torchcalli.canvas import Canvas
+from torchcalli.chars import load_character
+from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
+from torchcalli.errors import TorchcalliError
+from torchcalli.lm import LMConfig
+from torchcalli.optimize import optimize_loaded, setup
+from torchcalli.sim2real import families
+from torchcalli.sim2real.diagnose import NONE, DiagnoseConfig
+from torchcalli.sim2real.run import diagnose, observed_ink
+from torchcalli.sim2real.validate import CONFIDENT, ValidateConfig, summarise
+from torchcalli.simulate import as_brush
+
+CHAR = "大"  # three strokes, among the characters the validation never draws
+
+
+class Strong:
+    """An rng that draws every strength at the top of its range, with a + sign."""
+
+    def uniform(self, low, high, size=None):
+        return high if size is None else np.full(size, float(high))
+
+    def choice(self, options):
+        return options[-1]
+
+    def integers(self, low, high=None):
+        return 0 if high is None else low
+
+
+@pytest.fixture(scope="module")
+def run():
+    app = AppConfig(
+        device="cpu",
+        tensorboard=False,
+        canvas=CanvasConfig(eval_pixels=256),
+        optimize=OptimizeConfig(orders=[4], draw_samples=200),
+        solver=LMConfig(max_iters=15, cost_tol=1e-4, step_tol=1e-4),
+    )
+    result = optimize_loaded([load_character(CHAR)], setup(app))[0]
+    world = families.World(
+        result.trajectory.detach().double(),
+        result.schedule,
+        as_brush(app.brush),
+        Canvas(size_mm=app.canvas.size_mm, pixels=app.canvas.eval_pixels),
+        app.splat,
+        app.robot.motion.approach_speed_mm_s,
+    )
+    return result, app, world
+
+
+_DIAGNOSED: dict = {}
+
+
+def diagnosed(run, name: str):
+    """The diagnosis of the form at its strongest setting (once per form)."""
+    if name not in _DIAGNOSED:
+        result, app, world = run
+        strength = families.FORMS[name].strength(Strong())
+        scan = families.write(name, world, strength, seed=3)
+        _DIAGNOSED[name] = diagnose(result, app, observed_ink(scan), DiagnoseConfig())
+    return _DIAGNOSED[name]
+
+
+def confidently_named(d) -> str | None:
+    """The catalog effect a diagnosis names with confidence, if any."""
+    chosen = d.report["chosen"]
+    if chosen is None or chosen["heldout_shrink"] < CONFIDENT:
+        return None
+    return d.report["verdict"]["primary"]
+
+
+def test_families_import_neither_the_twin_nor_the_catalog():
+    code = (
+        "import sys, torchcalli.sim2real.families\n"
+        "bad = [m for m in sys.modules if m.startswith(('torchcalli.twin', "
+        "'torchcalli.sim2real.catalog'))]\n"
+        "print(','.join(bad))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == ""
+
+
+def test_every_family_has_forms_and_every_form_a_family():
+    assert set(families.FAMILIES) == {f.family for f in families.FORMS.values()}
+    for family in families.FAMILIES:
+        if family != "none":
+            assert sum(f.family == family for f in families.FORMS.values()) >= 3, family
+
+
+def test_a_form_changes_the_page_and_none_does_not(run):
+    _, _, world = run
+    plain = families.write("none", world, {}, seed=0).astype(float)
+    for name in ("lag first iso height rest", "ink length lightening accelerating", "brush slower"):
+        scan = families.write(name, world, families.FORMS[name].strength(Strong()), seed=0)
+        assert np.abs(scan.astype(float) - plain).mean() > 1.0, name
+    again = families.write("none", world, {}, seed=0)
+    assert np.array_equal(again, plain.astype(np.uint8)), "a seed writes the same scan"
+
+
+def test_an_unknown_form_is_a_user_error(run):
+    with pytest.raises(TorchcalliError, match="unknown effect form 'wobbly'"):
+        families.write("wobbly", run[2], {})
+    with pytest.raises(TorchcalliError, match="validate.source"):
+        ValidateConfig(source="real").check()
+    with pytest.raises(TorchcalliError, match="unknown effect form"):
+        ValidateConfig(forms=["lag sideways"]).check()
+
+
+COVERED = [n for n, f in families.FORMS.items() if families.FAMILIES[f.family] is not None]
+OUTSIDE = [n for n, f in families.FORMS.items() if families.FAMILIES[f.family] is None]
+
+
+@pytest.mark.parametrize("name", COVERED)
+def test_a_strong_form_is_identified(run, name):
+    d = diagnosed(run, name)
+    expected = families.FAMILIES[families.FORMS[name].family]
+    assert d.report["verdict"]["primary"] in expected, (name, d.report["effects"])
+
+
+@pytest.mark.parametrize("name", COVERED + OUTSIDE)
+def test_a_form_is_never_confidently_named_as_another_effect(run, name):
+    expected = families.FAMILIES[families.FORMS[name].family] or ()
+    named = confidently_named(diagnosed(run, name))
+    assert named is None or named in expected, (name, named)
+
+
+def test_summarise_counts_a_family_verdict_among_its_effects():
+    rows = [
+        {
+            "effect": "lag delay",
+            "expected": ["tracking_lag", "path_lag"],
+            "primary": "path_lag",
+            "shrink": 0.8,
+            "time_s": 1.0,
+        },
+        {
+            "effect": "lag delay",
+            "expected": ["tracking_lag", "path_lag"],
+            "primary": "paper_bleed",
+            "shrink": 0.3,
+            "time_s": 1.0,
+        },
+        {"effect": "none", "expected": [NONE], "primary": NONE, "shrink": None, "time_s": 1.0},
+        {
+            "effect": "outside wobble",
+            "expected": None,
+            "primary": "path_lag",
+            "shrink": 0.6,
+            "time_s": 1.0,
+        },
+    ]
+    s = summarise(rows)
+    assert s["accuracy_covered"] == 0.5 and s["covered"] == 2
+    assert s["none_correct"] == 1.0
+    assert s["confident_misattribution_outside"] == 1.0
+    assert s["confusion"]["lag delay"] == {NONE: 0, "paper_bleed": 1, "path_lag": 1}
+    assert torch.tensor(s["median_shrink_correct"]) == pytest.approx(0.8)
