@@ -1,20 +1,44 @@
 #!/usr/bin/env python
-"""Diagnose the sim-to-real gap of a written character.
+"""Diagnose the sim-to-real gap of written characters.
 
     python scripts/diagnose.py run_dir=DIR observed=SCAN [out_dir=...]
     python scripts/diagnose.py char=思 simulated=SIM observed=SCAN [out_dir=...]
+    python scripts/diagnose.py scans=SCANS.yaml [out_dir=...] [fit=false]
 
 SCAN is a PNG or JPEG of the written character (white paper, dark ink, the
 character box's framing; a small misalignment and another resolution are
 allowed). The first form diagnoses against the simulation of the run in DIR
-(``scripts/optimize.py``'s run directory) and writes ``DIR/diagnosis/``. The
-second recovers a trajectory that paints SIM (another simulation of the same
-writing, e.g. the paper authors') under this project's model, then diagnoses
-against it, writing into ``out_dir`` (default ``outputs/diagnose/<char>-<scan>``)
-the recovered run and its ``diagnosis/``. The diagnosis folder holds
-``diagnosis.json``, ``report.md`` with its maps, ``effects.yaml`` (for
-``optimize.py sim2real.effects=...``) and TensorBoard events. A user error
-prints one line and exits 2, with nothing written.
+(``scripts/optimize.py``'s run directory) and writes ``DIR/diagnosis/`` (or
+``out_dir``). The second recovers a trajectory that paints SIM (another
+simulation of the same writing, e.g. the paper authors') under this project's
+model, then diagnoses against it, writing into ``out_dir`` (default
+``outputs/diagnose/<char>-<scan>``) the recovered run and its ``diagnosis/``.
+A diagnosis folder holds ``diagnosis.json``, ``report.md`` with its maps,
+``effects.yaml`` (for ``optimize.py sim2real.effects=...``) and TensorBoard events;
+its ``decomposition`` takes the gap apart (:mod:`torchcalli.sim2real.decompose`).
+
+The third form takes several scans, of one trajectory written several times and
+of several characters. SCANS.yaml (paths relative to its folder)::
+
+    entries:
+      - char: 思
+        simulated: si_simulation/simu_opt_dynamicBrush.png   # or run_dir: DIR
+        observed: [scans/Si-opt-dynamic1.png, scans/Si-opt-dynamic2.png]
+        rescans: [[scans/Si-opt-dynamic1.png, scans/Si-opt-dynamic3.png]]  # optional
+        name: si                                               # optional folder name
+
+``observed=[A.png,B.png]`` (or ``rescans=``) in the first two forms is a one-entry
+SCANS.yaml. It writes into ``out_dir`` (default ``outputs/diagnose/<yaml stem>``,
+or ``<char>-<scan>`` for the shorthand)::
+
+    diagnosis.json       {"entries": [{"char", "observed", "decomposition", "diagnoses"}]}
+    report.md            the decomposition of every entry: one table, one figure
+    decomposition.png
+    <name>/              per entry: the recovered run (simulated:), and per scan
+      diagnosis-<scan>/  its diagnosis folder as above (not with fit=false)
+
+Every scan is checked and registered before any output is written. A user
+error prints one line and exits 2, with nothing written.
 """
 
 from __future__ import annotations
@@ -33,7 +57,10 @@ class DiagnoseJobConfig:
 
     defaults: list[Any] = field(default_factory=lambda: ["_self_"])
     run_dir: str | None = None
-    observed: str | None = None
+    observed: Any = None  # a path, or a list of paths of one trajectory's scans
+    rescans: Any = None  # [[A, B], ...]: pairs of scans of one sheet
+    scans: str | None = None
+    fit: bool = True  # diagnose each scan of the scans= form, not only decompose
     out_dir: str | None = None
     char: str | None = None
     simulated: str | None = None
@@ -41,7 +68,7 @@ class DiagnoseJobConfig:
     diagnose: DiagnoseConfig = field(default_factory=DiagnoseConfig)
 
 
-KEYS = ("char", "run_dir", "observed", "out_dir", "simulated")
+KEYS = ("char", "run_dir", "observed", "rescans", "out_dir", "simulated", "scans")
 prepare_argv(KEYS, schema=DiagnoseJobConfig)  # char=思 and paths as typed
 quiet_hydra()  # this job writes only its own outputs: no Hydra run folder, no log file
 
@@ -51,7 +78,7 @@ from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 
 from torchcalli.errors import TorchcalliError
-from torchcalli.io import check_output_dir
+from torchcalli.io import atomic_dir, check_output_dir
 from torchcalli.sim2real.report import DIAGNOSIS
 
 #: The output kind of the second form's folder: a recovered run and its diagnosis.
@@ -66,20 +93,57 @@ def _path(value: str | None, key: str) -> Path:
     return Path(to_absolute_path(str(value)))
 
 
+def _listed(value: Any) -> Any:
+    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
+
+
 @hydra.main(version_base="1.3", config_path=None, config_name="diagnose_job")
 @user_errors
 def main(cfg: DictConfig) -> None:
-    from torchcalli.sim2real.report import write_diagnosis
-    from torchcalli.sim2real.run import diagnose
-    from torchcalli.sim2real.where import load_scan
-
     settings = DiagnoseConfig(**OmegaConf.to_container(cfg.diagnose, resolve=True))
     settings.check()
+    if cfg.scans:
+        if cfg.run_dir or cfg.char or cfg.simulated or cfg.observed or cfg.rescans:
+            raise TorchcalliError("give scans=SCANS.yaml alone: its entries name their scans")
+        from torchcalli.sim2real.decompose import read_entries
+
+        scans = _path(cfg.scans, "scans")
+        entries_multi(read_entries(scans), cfg, settings, Path("outputs") / "diagnose" / scans.stem)
+        return
     if cfg.run_dir and (cfg.char or cfg.simulated):
         raise TorchcalliError("give either run_dir=DIR or char=... simulated=SIM, not both")
     if not cfg.run_dir and not cfg.char:
         raise TorchcalliError("give run_dir=DIR, or char=... simulated=SIM for a real scan")
-    scan = _path(cfg.observed, "observed")
+    observed = _listed(cfg.observed)
+    if isinstance(observed, list) and len(observed) == 1:
+        observed = observed[0]
+    if isinstance(observed, list) or cfg.rescans:
+        from torchcalli.sim2real.decompose import make_entry
+
+        item = {"observed": observed, "rescans": _listed(cfg.rescans)}
+        if cfg.run_dir:
+            from torchcalli.pipeline import load_run
+
+            item |= {
+                "run_dir": str(cfg.run_dir),
+                "char": load_run(_path(cfg.run_dir, "run_dir"))[0].char,
+            }
+        else:
+            item |= {"simulated": _path(cfg.simulated, "simulated"), "char": str(cfg.char)}
+        entry = make_entry(item, Path(to_absolute_path(".")), 0)
+        default = Path("outputs") / "diagnose" / f"{entry.char}-{entry.observed[0].stem}"
+        entries_multi([entry], cfg, settings, default)
+        return
+    single(cfg, settings, _path(observed, "observed"))
+
+
+def single(cfg: DictConfig, settings: DiagnoseConfig, scan: Path) -> None:
+    """One scan: today's diagnosis folder, with its decomposition."""
+    from torchcalli.sim2real.decompose import decompose, register_scans
+    from torchcalli.sim2real.report import write_diagnosis
+    from torchcalli.sim2real.run import diagnose, simulated_ink
+    from torchcalli.sim2real.where import load_scan, resample
+
     key = "out_dir" if cfg.out_dir else "the default out_dir"
     if cfg.run_dir:  # DIR/diagnosis, or out_dir: a diagnosis folder
         run_dir = _path(cfg.run_dir, "run_dir")
@@ -98,30 +162,29 @@ def main(cfg: DictConfig) -> None:
 
         result, app = load_run(run_dir)
         recovered = None
+        reference = simulated_ink(result, app)[1]
     else:
         from torchcalli.config import AppConfig
         from torchcalli.sim2real.run import recover_trajectory
 
         simulated = load_scan(_path(cfg.simulated, "simulated"))
         app = AppConfig(char=character.char, tensorboard=False)
+        reference = resample(simulated, int(app.canvas.eval_pixels))
         result, reg = recover_trajectory(character, simulated, app)
         recovered = (character, reg)
     diagnosis = diagnose(result, app, observed, settings)
+    raw, registered, _ = register_scans(
+        [observed], reference, float(app.canvas.size_mm), result.char, [str(scan)]
+    )
+    diagnosis.report["decomposition"] = decompose(reference, raw, registered, [0]).to_dict()
     if recovered is None:
         write_diagnosis(out, diagnosis, tensorboard=bool(cfg.tensorboard), key=key)
         where = out
     else:
-        from torchcalli.io import atomic_dir
-        from torchcalli.optimize import render_result, setup
-        from torchcalli.pipeline import write_metrics, write_outputs
-
         character, reg = recovered
-        su = setup(app)
-        images = render_result(result, character, su)
 
         def fill(tmp: Path) -> None:
-            write_outputs(tmp, result, images)
-            write_metrics(tmp, result.metrics)
+            _write_run(tmp, result, character, app)
             write_diagnosis(tmp / "diagnosis", diagnosis, tensorboard=bool(cfg.tensorboard))
 
         atomic_dir(out, fill, RECOVERED, key)
@@ -134,6 +197,66 @@ def main(cfg: DictConfig) -> None:
         f"{g['contour_mm']['mean']:.2f} mm, {diagnosis.report['time_s']['total']:.1f} s"
     )
     print(f"outputs: {where}")
+
+
+def _write_run(folder: Path, result, character, app) -> None:
+    """The recovered run's images, tensors and metrics, as optimize.py writes a run."""
+    from torchcalli.optimize import render_result, setup
+    from torchcalli.pipeline import write_metrics, write_outputs
+
+    write_outputs(folder, result, render_result(result, character, setup(app)))
+    write_metrics(folder, result.metrics)
+
+
+def entries_multi(entries: list, cfg: DictConfig, settings: DiagnoseConfig, default: Path) -> None:
+    """Several scans and entries: the decomposition of each, and each scan's diagnosis."""
+    import time
+
+    from torchcalli.sim2real.decompose import prepare
+    from torchcalli.sim2real.report import write_decomposition
+    from torchcalli.sim2real.run import diagnose
+
+    t0 = time.perf_counter()
+    key = "out_dir" if cfg.out_dir else "the default out_dir"
+    out = Path(to_absolute_path(cfg.out_dir or str(default)))
+    check_output_dir(out, RECOVERED, key)
+    prepared = [prepare(e) for e in entries]  # every scan read, checked and registered
+    rows, written = [], []
+    for p in prepared:
+        diagnoses = []
+        if cfg.fit:
+            result, app, character = p.run()
+            for path, scan in zip(p.entry.observed, p.scans, strict=True):
+                diagnoses.append((path, diagnose(result, app, scan, settings)))
+        else:
+            result = app = character = None
+        rows.append(p.summary([(path, d.report) for path, d in diagnoses]))
+        written.append((p, result, app, character, diagnoses))
+    summary = {"entries": rows, "time_s": {"total": time.perf_counter() - t0}}
+
+    def fill(tmp: Path) -> None:
+        from torchcalli.sim2real.report import write_diagnosis
+
+        for p, result, app, character, diagnoses in written:
+            folder = tmp / p.entry.name
+            folder.mkdir()
+            if diagnoses and p.entry.simulated is not None:
+                _write_run(folder, result, character, app)
+            for name, (_, d) in zip(p.folders()[: len(diagnoses)], diagnoses, strict=True):
+                write_diagnosis(folder / name, d, tensorboard=bool(cfg.tensorboard))
+        write_decomposition(tmp, summary)
+
+    atomic_dir(out, fill, RECOVERED, key)
+    for row in rows:
+        dec = row["decomposition"]
+        parts = ", ".join(
+            f"{k} {dec[k]:.3f}"
+            for k in ("registration", "systematic", "random", "measurement")
+            if dec[k] is not None
+        )
+        ceiling = "-" if dec["ceiling_iou"] is None else f"{dec['ceiling_iou']:.3f}"
+        print(f"{row['name']}: gap {dec['gap']:.3f} = {parts}; ceiling IoU {ceiling}")
+    print(f"outputs: {out} ({summary['time_s']['total']:.1f} s)")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from torchcalli.pipeline import ink_to_gray
 from torchcalli.sim2real import where
 from torchcalli.sim2real.catalog import save_effects
 
-__all__ = ["FILES", "write_diagnosis", "markdown"]
+__all__ = ["FILES", "write_diagnosis", "markdown", "write_decomposition", "decomposition_chart"]
 
 #: What a diagnosis folder holds.
 #: The output kind of a diagnosis folder (its marker).
@@ -73,6 +73,21 @@ def markdown(report: dict) -> str:
             if reg["significant"]
             else "not applied: within what differently written ink gives"
         ),
+    ]
+    dec = report.get("decomposition")
+    if dec is not None:
+        lines.append(
+            f"- taken apart (fraction of the simulated ink): gap {dec['gap']:.3f} = registration "
+            f"{dec['registration']:.3f} + systematic {dec['systematic']:.3f}"
+            + ("" if dec["random"] is None else f" + random {dec['random']:.3f}")
+            + ("" if dec["measurement"] is None else f" + measurement {dec['measurement']:.3f}")
+            + (
+                " (one scan: the systematic part holds the random and measurement parts)"
+                if dec["random"] is None
+                else ""
+            )
+        )
+    lines += [
         "",
         "![overlay](overlay.png) ![strokes](strokes.png)",
         "",
@@ -170,3 +185,94 @@ def write_diagnosis(
                 writer.close()
 
     return atomic_dir(out_dir, fill, DIAGNOSIS, key)
+
+
+def _label(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.4) -> None:
+    cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA)
+
+
+_PART_COLOURS = {  # BGR
+    "registration": (160, 160, 160),
+    "systematic": (200, 120, 0),
+    "random": (0, 140, 255),
+    "measurement": (0, 170, 0),
+}
+
+
+def decomposition_chart(rows: list[dict], width: int = 640) -> np.ndarray:
+    """One bar per entry, the gap split into its parts: (H, width, 3) uint8 BGR.
+
+    A negative part (registering made it worse) is drawn as nothing; the bar's
+    end marks the gap.
+    """
+    from torchcalli.sim2real.decompose import PARTS
+
+    left, right, top, row_h = 120, 20, 40, 34
+    img = np.full((top + row_h * len(rows) + 40, width, 3), 255, np.uint8)
+    gmax = max([r["decomposition"]["gap"] for r in rows] + [1e-9])
+    scale = (width - left - right) / gmax
+    _label(img, "the gap (fraction of the simulated ink), taken apart", (8, 18), 0.45)
+    x = 8
+    for name, colour in _PART_COLOURS.items():
+        cv2.rectangle(img, (x, 26), (x + 10, 34), colour, -1)
+        _label(img, name, (x + 14, 34), 0.38)
+        x += 24 + 8 * len(name)
+    for i, r in enumerate(rows):
+        dec, y = r["decomposition"], top + 8 + i * row_h
+        _label(img, r["name"][:16], (6, y + 16), 0.4)
+        x = float(left)
+        for part in PARTS:
+            v = dec[part]
+            if v is None or v <= 0:
+                continue
+            cv2.rectangle(
+                img, (round(x), y), (round(x + v * scale), y + 20), _PART_COLOURS[part], -1
+            )
+            x += v * scale
+        end = round(left + dec["gap"] * scale)
+        cv2.line(img, (end, y - 3), (end, y + 23), (0, 0, 0), 1)
+        _label(img, f"{dec['gap']:.3f}", (min(end + 4, width - 44), y + 34), 0.33)
+    return img
+
+
+def _part(dec: dict, key: str) -> str:
+    v, share = dec[key], dec["shares"][key]
+    return "-" if v is None else f"{v:.3f} ({100 * share:.0f} %)"
+
+
+def write_decomposition(folder: Path, summary: dict) -> None:
+    """Write the top of a several-scan diagnosis into ``folder``: ``diagnosis.json``,
+    ``report.md`` (one table, one figure) and ``decomposition.png``."""
+    (folder / "diagnosis.json").write_text(
+        json.dumps(summary, indent=1, ensure_ascii=False), encoding="utf-8"
+    )
+    rows = summary["entries"]
+    _png(folder / "decomposition.png", decomposition_chart(rows))
+    lines = [
+        "# Sim-to-real diagnosis: the gap taken apart",
+        "",
+        "Disagreement d = pixels inked in one image only, as a fraction of the simulated "
+        "ink; the parts add up to the gap ([torchcalli/sim2real/decompose.py] defines them).",
+        "",
+        "| entry | char | scans | sheets | gap | registration | systematic | random | "
+        "measurement | ceiling IoU | verdicts |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in rows:
+        dec = r["decomposition"]
+        verdicts = ", ".join(d["verdict"]["primary"] for d in r["diagnoses"]) or "-"
+        lines.append(
+            f"| {r['name']} | {r['char']} | {len(r['observed'])} | {dec['sheets']} | "
+            f"{dec['gap']:.3f} | "
+            + " | ".join(_part(dec, k) for k in _PART_COLOURS)
+            + f" | {_fmt(dec['ceiling_iou'])} | {verdicts} |"
+        )
+    lines += [
+        "",
+        "![decomposition](decomposition.png)",
+        "",
+        "A part these scans cannot tell is '-' and stays in the part before it. Each scan's "
+        "own diagnosis is in its entry's folder (`diagnosis-*/report.md`).",
+        "",
+    ]
+    (folder / "report.md").write_text("\n".join(lines), encoding="utf-8")

@@ -25,7 +25,7 @@ from torchcalli.sim2real.diagnose import DiagnoseConfig, select_effects, stroke_
 from torchcalli.sim2real.model import Layout, Scene, render
 from torchcalli.simulate import as_brush, simulate
 
-__all__ = ["Diagnosis", "diagnose", "contrast"]
+__all__ = ["Diagnosis", "diagnose", "contrast", "simulated_ink", "significant", "SIGNIFICANT"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,6 +63,17 @@ def contrast(ink: np.ndarray, simulated: np.ndarray) -> np.ndarray:
     return np.clip(ink / max(level, 0.2), 0.0, 1.0)
 
 
+def simulated_ink(result, app) -> tuple[Tensor, np.ndarray]:
+    """A run's simulation on its evaluation raster: (S, P, P) per stroke and (P, P) ink."""
+    canvas = Canvas(size_mm=float(app.canvas.size_mm), pixels=int(app.canvas.eval_pixels))
+    traj = result.trajectory.detach().cpu().double()
+    with torch.no_grad():
+        strokes = simulate(
+            traj, as_brush(app.brush), canvas, splat=app.splat, schedule=result.schedule
+        )
+    return strokes, composite(strokes).numpy()
+
+
 def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = None) -> Diagnosis:
     """Diagnose the gap between a run's simulation and the observed writing.
 
@@ -81,10 +92,7 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
     brush = as_brush(app.brush)
     traj = result.trajectory.detach().cpu().double()
     schedule = result.schedule
-    eval_canvas = Canvas(size_mm=size_mm, pixels=int(app.canvas.eval_pixels))
-    with torch.no_grad():
-        sim_strokes = simulate(traj, brush, eval_canvas, splat=app.splat, schedule=schedule)
-    simulated = composite(sim_strokes).numpy()
+    sim_strokes, simulated = simulated_ink(result, app)
     reg = where.register(observed, simulated, size_mm, character=result.char)
     registered = contrast(reg.aligned, simulated)
     moved = _registration_entry(observed, registered, simulated, reg)
@@ -195,6 +203,15 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
 SIGNIFICANT = {"shift_mm": 0.5, "rotation_deg": 0.5, "scale": 0.02}
 
 
+def significant(reg: where.Registration) -> bool:
+    """Whether a registration moves the page more than :data:`SIGNIFICANT`: the page was off."""
+    return bool(
+        float(np.hypot(*reg.shift_mm)) >= SIGNIFICANT["shift_mm"]
+        or abs(reg.rotation_deg) >= SIGNIFICANT["rotation_deg"]
+        or abs(reg.scale - 1.0) >= SIGNIFICANT["scale"]
+    )
+
+
 def _registration_entry(observed, aligned, simulated, reg) -> dict:
     """Whether the scan was significantly off the canvas, and the gap registering removed."""
     raw = contrast(
@@ -202,13 +219,8 @@ def _registration_entry(observed, aligned, simulated, reg) -> dict:
     )
     before = float(((raw - simulated) ** 2).sum())
     after = float(((aligned - simulated) ** 2).sum())
-    significant = (
-        float(np.hypot(*reg.shift_mm)) >= SIGNIFICANT["shift_mm"]
-        or abs(reg.rotation_deg) >= SIGNIFICANT["rotation_deg"]
-        or abs(reg.scale - 1.0) >= SIGNIFICANT["scale"]
-    )
     return {
-        "significant": bool(significant),
+        "significant": significant(reg),
         "shrink": 1.0 - after / before if before else 0.0,
         "raw": raw,
     }
