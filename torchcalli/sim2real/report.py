@@ -252,7 +252,7 @@ def write_decomposition(folder: Path, summary: dict) -> None:
         "# Sim-to-real diagnosis: the gap taken apart",
         "",
         "Disagreement d = pixels inked in one image only, as a fraction of the simulated "
-        "ink; the parts add up to the gap ([torchcalli/sim2real/decompose.py] defines them).",
+        "ink; the parts add up to the gap (`torchcalli/sim2real/decompose.py` defines them).",
         "",
         "| entry | char | scans | sheets | gap | registration | systematic | random | "
         "measurement | ceiling IoU | verdicts |",
