@@ -96,6 +96,9 @@ def test_parts_add_up_to_the_gap(synthetic):
     one = decompose.decompose(sim, raw[:1], registered[:1], [0]).to_dict()
     assert one["random"] is None and one["measurement"] is None and one["ceiling_iou"] is None
     assert one["registration"] + one["systematic"] == pytest.approx(one["gap"], abs=1e-12)
+    same = decompose.decompose(sim, sim[None], sim[None], [0]).to_dict()
+    assert same["gap"] == 0 and set(same["shares"].values()) == {None}
+    json.dumps(same, allow_nan=False)  # plain JSON where there is no gap to share
 
 
 def test_the_scans_of_one_sheet_are_one_execution(tmp_path):

@@ -32,7 +32,6 @@ scan: a model cannot predict the random part of an execution it has not seen.
 
 from __future__ import annotations
 
-import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -92,9 +91,12 @@ class Decomposition:
     sheets: int
 
     def shares(self) -> dict[str, float | None]:
-        """Each part as a fraction of ``gap`` (they sum to 1)."""
-        g = self.gap if self.gap > 0 else math.nan
-        return {k: None if getattr(self, k) is None else getattr(self, k) / g for k in PARTS}
+        """Each part as a fraction of ``gap`` (they sum to 1); None where it is unknown or
+        there is no gap to share (plain JSON: never NaN)."""
+        return {
+            k: None if getattr(self, k) is None or self.gap <= 0 else getattr(self, k) / self.gap
+            for k in PARTS
+        }
 
     def to_dict(self) -> dict:
         """The ``decomposition`` entry of ``diagnosis.json``."""

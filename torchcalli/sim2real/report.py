@@ -237,7 +237,9 @@ def decomposition_chart(rows: list[dict], width: int = 640) -> np.ndarray:
 
 def _part(dec: dict, key: str) -> str:
     v, share = dec[key], dec["shares"][key]
-    return "-" if v is None else f"{v:.3f} ({100 * share:.0f} %)"
+    if v is None:
+        return "-"
+    return f"{v:.3f}" if share is None else f"{v:.3f} ({100 * share:.0f} %)"
 
 
 def write_decomposition(folder: Path, summary: dict) -> None:
