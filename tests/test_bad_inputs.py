@@ -289,6 +289,10 @@ def test_17_a_grey_sheet_reads_as_ink_0(tmp_path):
         ("times", "back", "'times' must not decrease"),
         ("orders", "float", "'orders' must hold whole numbers"),
         ("trajectory", "short", "'trajectory' has shape"),
+        ("brush", {"kind": "felt"}, "unknown brush 'felt'"),
+        ("brush", {"kind": "dynamic", "inertia_width": 2.0}, "brush.inertia_width"),
+        ("schedule", {"dipped": [True, True], "write_speed_mm_s": 20.0}, "covers 2 strokes"),
+        ("schedule", {"dipped": "yes"}, "not a writing schedule"),
     ],
 )
 def test_17_result_fields_are_checked(run_dir, tmp_path, key, value, message):

@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 from tests.conftest import REPO, synthetic_strokes
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
+from torchcalli.optimize import Result
 from torchcalli.robot.config import RobotConfig
 from torchcalli.robot.export import FILES, write_robot_outputs
 from torchcalli.robot.program import (
@@ -207,13 +208,36 @@ def test_write_robot_outputs_leaves_nothing_on_error(tmp_path):
     assert not (tmp_path / "robot").exists()
 
 
+def synthetic_result(trajectory: torch.Tensor, schedule: Schedule | None = None) -> Result:
+    """A Result of the optimiser's format around a (S, M, 3) mm trajectory, nothing solved."""
+    S, M, _ = trajectory.shape
+    schedule = Schedule.build(S) if schedule is None else schedule
+    zeros = torch.zeros
+    return Result(
+        char="测",
+        orders=torch.full((S,), 3),
+        nodes=zeros(S, 3, 4),
+        initial_nodes=zeros(S, 3, 4),
+        trajectory=trajectory.float(),
+        times=schedule.times(trajectory.float()),
+        states=zeros(S, M, 7),
+        reference=zeros(S, 8, 8),
+        initial=zeros(S, 8, 8),
+        optimized=zeros(S, 8, 8),
+        cost=zeros(S, 2),
+        problem_stroke=torch.arange(S),
+        problem_order=torch.full((S,), 3),
+        metrics={},
+        schedule=schedule,
+    )
+
+
 @pytest.fixture
 def run_dir(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
-    # the optimiser's format: one (S, M, 3) tensor
     trajectory = torch.stack([s[:30] for s in synthetic_strokes(30)])
-    torch.save({"char": "测", "trajectory": trajectory}, run / "result.pt")
+    synthetic_result(trajectory).save(run / "result.pt")
     return run
 
 
@@ -252,6 +276,16 @@ def test_script_writes_all_files(run_dir):
     assert "测: 3 strokes, 3 dips" in done.stdout
 
 
+def test_script_follows_the_saved_schedule(run_dir):
+    """The run's own schedule (read through load_run): dipped once, one dip."""
+    result = Result.load(run_dir / "result.pt")
+    once = Schedule.build(3, ScheduleConfig(dip_every=0))
+    synthetic_result(result.trajectory, once).save(run_dir / "result.pt")
+    done = run_script(f"run_dir={run_dir}", *FAST)
+    assert done.returncode == 0, done.stderr
+    assert "测: 3 strokes, 1 dips" in done.stdout
+
+
 def test_script_out_of_reach_exits_2_and_writes_nothing(run_dir):
     done = run_script(f"run_dir={run_dir}", "robot.paper.xyz_mm=[2000,0,0]", *FAST)
     assert done.returncode == 2
@@ -265,7 +299,7 @@ def test_script_out_of_reach_exits_2_and_writes_nothing(run_dir):
     [
         ([], "run_dir is missing"),
         (["run_dir={tmp}/nowhere"], "is not a folder"),
-        (["run_dir={tmp}"], "result.pt not found"),
+        (["run_dir={tmp}"], "holds no result.pt"),
         (["run_dir={run}", "robot.urdf={tmp}/no/panda.urdf"], "no/panda.urdf"),
     ],
 )

@@ -9,13 +9,16 @@ import sys
 import time
 
 import pytest
+import torch
 
 from tests.conftest import REPO
 from torchcalli import pipeline
+from torchcalli.brush import DynamicBrushConfig
 from torchcalli.config import to_app_config
 from torchcalli.errors import Interrupted, TorchcalliError
 from torchcalli.io import INCOMPLETE
 from torchcalli.optimize import Result
+from torchcalli.schedule import Schedule
 
 FAST = {"optimize": {"enabled": False}, "tensorboard": False, "canvas": {"eval_pixels": 128}}
 
@@ -25,6 +28,54 @@ def test_a_finished_run_has_no_marker(tmp_path):
     assert not (tmp_path / INCOMPLETE).exists()
     assert (tmp_path / "metrics.json").is_file()
     pipeline.load_run(tmp_path)  # readable
+
+
+#: A calibrated dynamic brush: every field off its default.
+CALIBRATED = {
+    "kind": "dynamic",
+    "width": [1.31, -0.25],
+    "drag": [0.58, 1.2],
+    "offset": [-0.03, 0.7, -0.2],
+    "offset_scale": 0.4,
+    "offset_z_max": 25.0,
+    "inertia_width": 0.05,
+    "inertia_drag": 0.03,
+    "root_ratio": 0.333,
+    "direction_eps": 2e-3,
+    "initial_direction_mm": 1.5,
+}
+
+
+def test_a_calibrated_brush_and_the_schedule_survive_without_hydra(tmp_path):
+    """Result.save/load and load_run of a run without .hydra/ keep the run's own brush
+    config (not its kind's defaults) and its schedule."""
+    schedule = {"dip_every": 0, "write_speed_mm_s": 30.0}
+    app = to_app_config({"char": "二", **FAST, "brush": CALIBRATED, "schedule": schedule})
+    pipeline.run(app, tmp_path)
+    assert not (tmp_path / ".hydra").exists()
+    result, loaded = pipeline.load_run(tmp_path)
+    assert result.brush == DynamicBrushConfig(**CALIBRATED) and loaded.brush == result.brush
+    assert result.schedule == Schedule(dipped=(True, False), write_speed_mm_s=30.0)
+    again = Result.load(tmp_path / "result.pt")
+    assert again.brush == result.brush and again.schedule == result.schedule
+
+
+def test_a_result_of_an_older_version_still_loads(tmp_path):
+    """A result.pt without brush and schedule: its kind's defaults, metrics' schedule."""
+    pipeline.run(to_app_config({"char": "二", **FAST, "brush": CALIBRATED}), tmp_path)
+    data = torch.load(tmp_path / "result.pt", weights_only=True)
+    assert data["brush"] == CALIBRATED and data["schedule"]["dipped"] == [True, True]
+    del data["brush"], data["schedule"]
+    torch.save(data, tmp_path / "result.pt")
+    result, app = pipeline.load_run(tmp_path)
+    assert result.brush == DynamicBrushConfig() and app.brush == DynamicBrushConfig()
+    assert result.schedule == Schedule.from_dict(result.metrics["schedule"])
+    del data["metrics"]["schedule"], data["breaks"]
+    data["metrics"]["brush"] = "simple"
+    torch.save(data, tmp_path / "result.pt")
+    result = Result.load(tmp_path / "result.pt")
+    assert result.brush.kind == "simple"
+    assert result.schedule.all_dipped and len(result.schedule) == 2
 
 
 def test_interrupted_while_writing_marks_the_run(tmp_path, monkeypatch):

@@ -13,7 +13,7 @@ from typing import Any
 import torch
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from torchcalli.brush import BRUSHES, DynamicBrushConfig, SimpleBrushConfig
+from torchcalli.brush import BRUSHES, DynamicBrushConfig, SimpleBrushConfig, brush_config
 from torchcalli.canvas import Canvas
 from torchcalli.checks import check_ranges
 from torchcalli.errors import TorchcalliError, first_line
@@ -204,7 +204,7 @@ class AppConfig:
     sim2real: Sim2RealConfig = field(default_factory=Sim2RealConfig)
 
     def __post_init__(self) -> None:
-        self.brush = _brush_config(self.brush)
+        self.brush = brush_config(self.brush)
 
     def check(self) -> None:
         """Every setting of the main job, before any work (one line naming the key)."""
@@ -247,7 +247,7 @@ class SimulateConfig:
         self.schedule.check()
         self.canvas.check()
         self.splat.check()
-        _brush_config(self.brush).check()
+        brush_config(self.brush).check()
 
 
 @dataclass
@@ -270,27 +270,6 @@ class RobotJobConfig:
 
     def check(self) -> None:
         self.robot.check()
-
-
-def _brush_config(brush: Any):
-    """A registered brush config dataclass from itself, a kind, a mapping or None (dynamic)."""
-    if brush is None or brush is MISSING or brush == MISSING:
-        return DynamicBrushConfig()
-    if isinstance(brush, tuple(config for config, _ in BRUSHES.values())):
-        return brush
-    if isinstance(brush, DictConfig):
-        brush = OmegaConf.to_container(brush, resolve=True)
-    if isinstance(brush, str):
-        brush = {"kind": brush}
-    if not isinstance(brush, dict) or brush.get("kind") not in BRUSHES:
-        kind = brush.get("kind") if isinstance(brush, dict) else brush
-        use = " or ".join(f"brush={k}" for k in sorted(BRUSHES))
-        raise TorchcalliError(f"unknown brush {kind!r}: use {use}")
-    schema = OmegaConf.structured(BRUSHES[brush["kind"]][0])
-    try:
-        return OmegaConf.to_object(OmegaConf.merge(schema, brush))
-    except Exception as exc:  # omegaconf's ValidationError / ConfigKeyError
-        raise TorchcalliError(f"bad brush config: {first_line(exc)}") from None
 
 
 def to_app_config(cfg: Any = None) -> AppConfig:

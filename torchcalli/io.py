@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from torchcalli.errors import TorchcalliError, first_line
-from torchcalli.schedule import Schedule
+from torchcalli.schedule import Schedule, saved_schedule
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
@@ -333,7 +333,7 @@ def _strokes_from_json(path: Path) -> tuple[list[Tensor], Schedule | None]:
         if not ok or not stroke:
             raise TorchcalliError(f"{path}: stroke {s} must be a list of [x, y, z] points in mm")
         strokes.append(torch.tensor(stroke, dtype=torch.float32))
-    schedule = Schedule.from_dict(data["schedule"]) if "schedule" in data else None
+    schedule = saved_schedule(data)
     return strokes, schedule
 
 
@@ -343,9 +343,7 @@ def _strokes_from_pt(path: Path):
     if isinstance(data, dict):
         if "trajectory" not in data:
             raise TorchcalliError(f"{path} holds a dict without the key 'trajectory'")
-        metrics = data.get("metrics")
-        if isinstance(metrics, dict) and "schedule" in metrics:  # a Result file
-            schedule = Schedule.from_dict(metrics["schedule"])
+        schedule = saved_schedule(data)  # a Result file's
         data = data["trajectory"]
     if isinstance(data, Tensor):
         return data, schedule

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import shutil
@@ -99,7 +100,8 @@ def load_run(run_dir: str | Path):
         run_dir: the folder holding ``result.pt`` (and Hydra's ``.hydra/config.yaml``).
     Returns:
         (Result, AppConfig): the configuration the run was made with; without
-        ``.hydra/config.yaml``, the defaults with the result's brush kind.
+        ``.hydra/config.yaml``, the defaults with the result's brush config
+        (:attr:`Result.brush`; of a result of an older version, its kind's defaults).
     """
     from omegaconf import OmegaConf
 
@@ -134,7 +136,8 @@ def load_run(run_dir: str | Path):
         except TorchcalliError as exc:
             raise TorchcalliError(f"{saved}: {exc}") from None
     else:
-        app = to_app_config({"brush": {"kind": result.metrics.get("brush", "dynamic")}})
+        app = to_app_config(None)
+        app.brush = copy.deepcopy(result.brush)  # as optimised with, calibrated or not
     return result, app
 
 

@@ -19,7 +19,7 @@ from torch import Tensor
 from torchcalli.checks import check_ranges
 from torchcalli.errors import TorchcalliError
 
-__all__ = ["MIN_STEP_MM", "Schedule", "ScheduleConfig", "sample_times"]
+__all__ = ["MIN_STEP_MM", "Schedule", "ScheduleConfig", "sample_times", "saved_schedule"]
 
 #: A step shorter than this takes the time of this distance, so time always advances.
 MIN_STEP_MM = 1e-3
@@ -132,3 +132,18 @@ class Schedule:
         if not dipped or not (math.isfinite(speed) and speed > 0):
             raise TorchcalliError(f"not a writing schedule: {data!r}")
         return cls(dipped=dipped, write_speed_mm_s=speed)
+
+
+def saved_schedule(data: dict) -> Schedule | None:
+    """The writing schedule of a result's fields (a ``result.pt`` dict): ``schedule``,
+    or ``metrics["schedule"]`` where a file written before schedules were saved has
+    only that; None without either."""
+    schedule = data.get("schedule")
+    if isinstance(schedule, Schedule):
+        return schedule
+    if schedule is not None:
+        return Schedule.from_dict(schedule)
+    metrics = data.get("metrics")
+    if isinstance(metrics, dict) and "schedule" in metrics:
+        return Schedule.from_dict(metrics["schedule"])
+    return None

@@ -12,14 +12,14 @@ from __future__ import annotations
 from dataclasses import fields
 from typing import Any, Protocol
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 from torch import Tensor
 
 from torchcalli.brush.calibration import Calibration, fit_brush, load_measurements
 from torchcalli.brush.config import M_TO_MM, DynamicBrushConfig, SimpleBrushConfig
 from torchcalli.brush.dynamic import DynamicBrush, teardrop_footprint
 from torchcalli.brush.simple import STATE_SIZE, SimpleBrush
-from torchcalli.errors import TorchcalliError
+from torchcalli.errors import TorchcalliError, first_line
 
 __all__ = [
     "BRUSHES",
@@ -31,6 +31,7 @@ __all__ = [
     "DynamicBrushConfig",
     "SimpleBrush",
     "SimpleBrushConfig",
+    "brush_config",
     "build_brush",
     "fit_brush",
     "register_brush",
@@ -67,6 +68,28 @@ def register_brush(kind: str, config: type, brush: type) -> None:
 
 register_brush("simple", SimpleBrushConfig, SimpleBrush)
 register_brush("dynamic", DynamicBrushConfig, DynamicBrush)
+
+
+def brush_config(brush: Any = None):
+    """A registered brush config dataclass from itself, a kind, a mapping (a Hydra
+    config, a result file's dict) or None (the dynamic brush's defaults)."""
+    if brush is None or brush is MISSING or brush == MISSING:
+        return DynamicBrushConfig()
+    if isinstance(brush, tuple(config for config, _ in BRUSHES.values())):
+        return brush
+    if isinstance(brush, DictConfig):
+        brush = OmegaConf.to_container(brush, resolve=True)
+    if isinstance(brush, str):
+        brush = {"kind": brush}
+    if not isinstance(brush, dict) or brush.get("kind") not in BRUSHES:
+        kind = brush.get("kind") if isinstance(brush, dict) else brush
+        use = " or ".join(f"brush={k}" for k in sorted(BRUSHES))
+        raise TorchcalliError(f"unknown brush {kind!r}: use {use}")
+    schema = OmegaConf.structured(BRUSHES[brush["kind"]][0])
+    try:
+        return OmegaConf.to_object(OmegaConf.merge(schema, brush))
+    except Exception as exc:  # omegaconf's ValidationError / ConfigKeyError
+        raise TorchcalliError(f"bad brush config: {first_line(exc)}") from None
 
 
 def _as_dict(cfg: Any) -> dict:

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import copy
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor
 
+from torchcalli.brush import brush_config
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write, check_complete, load_torch
-from torchcalli.schedule import Schedule
+from torchcalli.schedule import Schedule, saved_schedule
 from torchcalli.traj import ONE_PIECE, check_breaks, piece_columns
 
 __all__ = ["Result"]
@@ -38,6 +41,12 @@ class Result:
         breaks: per stroke, the breaks of its pieces (:mod:`torchcalli.traj`; a stroke
             of P pieces has P ``orders`` polynomials on P N + 1 node columns); ``()``,
             as read from a result written before pieces: every stroke one polynomial.
+        brush: the brush config dataclass the strokes were optimised with (a calibrated
+            brush's coefficients included); None, as read from a result written before
+            brushes were saved, gives the defaults of ``metrics["brush"]``'s kind.
+        schedule: the writing schedule the strokes were optimised for; None, as read from
+            a result written before schedules were saved, gives ``metrics["schedule"]``,
+            or every stroke dipped where that is absent too.
     """
 
     char: str
@@ -55,17 +64,20 @@ class Result:
     problem_order: Tensor
     metrics: dict
     breaks: tuple[tuple[float, ...], ...] = ()
+    brush: Any = None
+    schedule: Schedule | None = None
+
+    def __post_init__(self) -> None:
+        brush = self.brush if self.brush is not None else self.metrics.get("brush")
+        object.__setattr__(self, "brush", brush_config(copy.deepcopy(brush)))
+        schedule = saved_schedule({"schedule": self.schedule, "metrics": self.metrics})
+        if schedule is None:  # a result written before schedules: dipped always
+            schedule = Schedule(dipped=(True,) * len(self.orders))
+        object.__setattr__(self, "schedule", schedule)
 
     def stroke_breaks(self) -> list[tuple[float, ...]]:
         """Per stroke, its breaks (``ONE_PIECE`` where the result has none)."""
         return list(self.breaks) or [ONE_PIECE] * len(self.orders)
-
-    @property
-    def schedule(self) -> Schedule:
-        """The writing schedule the strokes were optimised for (``metrics["schedule"]``)."""
-        if "schedule" not in self.metrics:  # a result written before schedules: dipped always
-            return Schedule(dipped=(True,) * len(self.orders))
-        return Schedule.from_dict(self.metrics["schedule"])
 
     def node_list(self) -> list[Tensor]:
         """Per stroke, its (3, N_s+1) node values."""
@@ -78,24 +90,44 @@ class Result:
         return {f: getattr(self, f) for f in self.__dataclass_fields__}
 
     def save(self, path: str | Path) -> Path:
-        """Write the result as a ``torch.save`` dict of tensors (atomically)."""
+        """Write the result as a ``torch.save`` dict of tensors and plain values (atomically):
+        ``brush`` and ``schedule`` as dicts, so that ``weights_only`` loading reads them."""
         data = {
             k: v.detach().cpu() if isinstance(v, Tensor) else v for k, v in self.to_dict().items()
         }
+        data["brush"] = asdict(self.brush)
+        data["schedule"] = self.schedule.to_dict()
         return atomic_write(path, lambda p: torch.save(data, p))
 
     @classmethod
     def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> Result:
-        """Read a result written by :meth:`save`; refused in a run marked ``INCOMPLETE``."""
+        """Read a result written by :meth:`save`; refused in a run marked ``INCOMPLETE``.
+
+        A file written before ``breaks``, ``brush`` or ``schedule`` were saved loads
+        with their fallbacks (see the attributes)."""
         check_complete(Path(path).parent)
         data = load_torch(path, map_location)
         if not isinstance(data, dict):
             raise TorchcalliError(f"{path} is not a torchcalli result (not a dict)")
-        missing = set(cls.__dataclass_fields__) - set(data) - {"breaks"}  # older results
+        missing = set(cls.__dataclass_fields__) - set(data) - set(_OPTIONAL)
         if missing:
             raise TorchcalliError(f"{path} is not a torchcalli result (missing {sorted(missing)})")
         _check_fields(data, path)
-        return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})
+        try:
+            schedule = saved_schedule(data)
+            brush = brush_config(data["brush"]) if "brush" in data else None
+            if brush is not None:
+                brush.check()
+            if schedule is not None:
+                schedule.check_strokes(len(data["orders"]))
+        except TorchcalliError as exc:
+            raise TorchcalliError(f"{path} is not a torchcalli result: {exc}") from None
+        fields = {k: data[k] for k in cls.__dataclass_fields__ if k in data}
+        return cls(**{**fields, "brush": brush, "schedule": schedule})
+
+
+#: Fields a result file written by an older version lacks (their fallbacks: :class:`Result`).
+_OPTIONAL = ("breaks", "brush", "schedule")
 
 
 #: The tensors of a result file and their dimensions: a letter is a size that fields

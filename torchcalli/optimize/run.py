@@ -265,6 +265,8 @@ def character_result(
         problem_order=solved.order[problems],
         metrics=metrics,
         breaks=cut,
+        brush=su.app.brush,
+        schedule=schedule,
     )
 
 
