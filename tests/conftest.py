@@ -119,8 +119,9 @@ def twin(**effects):
     return world
 
 
-def unsolved_run(out: Path, char: str, eval_pixels: int) -> Path:
-    """A run directory of scripts/optimize.py for ``char`` without the solve, in ``out``."""
+def unsolved_run(out: Path, char: str, eval_pixels: int, *overrides: str) -> Path:
+    """A run directory of scripts/optimize.py for ``char`` without the solve, in ``out``
+    (``overrides``: more ``key=value`` settings)."""
 
     done = subprocess.run(
         [
@@ -131,6 +132,7 @@ def unsolved_run(out: Path, char: str, eval_pixels: int) -> Path:
             f"canvas.eval_pixels={eval_pixels}",
             "tensorboard=false",
             f"hydra.run.dir={out}",
+            *overrides,
         ],
         capture_output=True,
         text=True,

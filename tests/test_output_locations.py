@@ -156,6 +156,17 @@ def test_diagnose_out_dir_never_replaces_user_files(world, out_dir, needle):
     assert tree(world) == before
 
 
+def test_diagnose_refuses_a_run_that_carries_the_brush(tmp_path):
+    """A run dipped once (schedule.dip_every=0): one line naming the setting, nothing written."""
+    run = unsolved_run(tmp_path / "once", "二", 64, "schedule.dip_every=0")
+    (tmp_path / "scan.png").write_bytes((run / "optimized.png").read_bytes())
+    before = tree(tmp_path)
+    done = script("diagnose.py", "run_dir=once", "observed=scan.png", cwd=tmp_path)
+    refused(done, "schedule.dip_every=1")
+    assert "stroke 2 carries" in done.stderr and "Traceback" not in done.stderr
+    assert tree(tmp_path) == before
+
+
 @pytest.mark.parametrize(
     "name", ["../../other_run", "../..", "", "..", "/tmp/torchcalli-elsewhere", "a/b"]
 )

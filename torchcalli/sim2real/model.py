@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from torchcalli.canvas import Canvas
+from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import Footprint
 from torchcalli.render import SplatConfig, render_footprint
 from torchcalli.robot.config import RobotConfig
@@ -25,9 +26,24 @@ from torchcalli.schedule import Schedule
 from torchcalli.sim2real.catalog import CATALOG, Effect, Written
 from torchcalli.simulate import simulate
 
-__all__ = ["Layout", "Scene", "render"]
+__all__ = ["Layout", "Scene", "check_dipped", "render"]
 
 _FIELDS = ("root", "direction", "width", "length")
+
+
+def check_dipped(schedule: Schedule) -> None:
+    """Refuse, in one line, a schedule that carries the brush from stroke to stroke: the
+    model writes every stroke from a freshly dipped brush (carried ink 0)."""
+    carried = [s + 1 for s, dipped in enumerate(schedule.dipped) if not dipped]
+    if carried:
+        strokes = ", ".join(map(str, carried[:5])) + (", ..." if len(carried) > 5 else "")
+        which = f"strokes {strokes} carry" if len(carried) > 1 else f"stroke {strokes} carries"
+        raise TorchcalliError(
+            f"{which} the brush of the stroke before "
+            "(schedule.dip_every is 0 or above 1), and the diagnosis model dips before "
+            "every stroke: optimise the character again with schedule.dip_every=1 to "
+            "diagnose it"
+        )
 
 
 @dataclass(frozen=True)
@@ -170,8 +186,7 @@ def render(
 
 def _strokes(scene: Scene, layout: Layout, theta: Tensor, stroke: Tensor, moved: Tensor) -> Tensor:
     """(n, H, W) images of strokes ``stroke`` (n,) with parameters theta (n, P)."""
-    if not scene.schedule.all_dipped:
-        raise NotImplementedError("the diagnosis model writes freshly dipped strokes only")
+    check_dipped(scene.schedule)
     points = scene.trajectory.to(theta)[stroke]  # (n, M, 3)
     written = Written(
         scene.schedule.write_speed_mm_s,

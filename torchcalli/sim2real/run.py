@@ -22,7 +22,7 @@ from torchcalli.optimize import composite
 from torchcalli.sim2real import where
 from torchcalli.sim2real.catalog import CATALOG
 from torchcalli.sim2real.diagnose import DiagnoseConfig, select_effects, stroke_regions
-from torchcalli.sim2real.model import Layout, Scene, render
+from torchcalli.sim2real.model import Layout, Scene, check_dipped, render
 from torchcalli.simulate import as_brush, simulate
 
 __all__ = ["Diagnosis", "diagnose", "contrast"]
@@ -73,7 +73,11 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
         cfg: diagnosis settings.
     Returns:
         :class:`Diagnosis`.
+    Raises:
+        TorchcalliError: before any work, for a run whose schedule carries the brush
+            between strokes (``schedule.dip_every`` not 1), which the model cannot follow.
     """
+    check_dipped(result.schedule)
     cfg = DiagnoseConfig() if cfg is None else cfg
     cfg.check()
     t0 = time.perf_counter()
