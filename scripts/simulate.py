@@ -18,7 +18,6 @@ from torchcalli.cli import prepare_argv, run_hydra, user_errors
 prepare_argv(keys=(), conf_dir=Path(__file__).resolve().parents[1] / "conf")  # brush=foo refused
 
 import hydra
-import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import to_absolute_path
@@ -26,6 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchcalli.config import CanvasConfig, register_configs, resolve_device
 from torchcalli.errors import TorchcalliError
+from torchcalli.imaging import composite, ink_to_gray
 from torchcalli.io import atomic_write_bytes, load_trajectory
 from torchcalli.render import as_splat_config
 from torchcalli.schedule import Schedule, ScheduleConfig
@@ -38,8 +38,7 @@ def _png(ink: torch.Tensor) -> bytes:
     """(H, W) ink in [0, 1] -> PNG bytes, white paper and dark ink."""
     import cv2
 
-    gray = np.rint(255.0 * (1.0 - ink.clamp(0, 1).cpu().numpy())).astype(np.uint8)
-    ok, buf = cv2.imencode(".png", gray)
+    ok, buf = cv2.imencode(".png", ink_to_gray(ink))
     if not ok:
         raise TorchcalliError("could not encode the PNG image")
     return buf.tobytes()
@@ -77,7 +76,7 @@ def main(cfg: DictConfig) -> None:
     schedule.check_strokes(len(traj))
     with torch.no_grad():
         ink = simulate(traj, brush, canvas, splat=splat, schedule=schedule)
-        character = 1.0 - torch.prod(1.0 - ink, dim=0)  # composite the strokes
+        character = composite(ink)
     data = _png(character)
     try:
         atomic_write_bytes(out, data)

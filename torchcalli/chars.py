@@ -37,6 +37,7 @@ from torch import Tensor
 
 from torchcalli.canvas import GLYPH_TOP, GLYPH_UNITS, Canvas
 from torchcalli.errors import TorchcalliError
+from torchcalli.imaging import composite
 from torchcalli.io import file_digest, parse_json, read_json
 
 __all__ = [
@@ -227,8 +228,7 @@ class Character:
 
     def mask(self, canvas: Canvas | None = None) -> Tensor:
         """Anti-aliased image of the whole character, (H, W) float32 in [0, 1]."""
-        masks = self.stroke_masks(canvas)
-        return 1.0 - torch.prod(1.0 - masks, dim=0)
+        return composite(self.stroke_masks(canvas))
 
 
 @functools.lru_cache(maxsize=64)

@@ -14,6 +14,7 @@ from torch import Tensor
 
 from torchcalli.config import AppConfig, to_app_config
 from torchcalli.errors import Interrupted, TorchcalliError, first_line
+from torchcalli.imaging import ink_to_gray, overlay  # re-exported: pipeline.ink_to_gray
 from torchcalli.io import (
     atomic_write,
     atomic_write_text,
@@ -47,26 +48,6 @@ def write_png(path: Path, image: np.ndarray) -> None:
             raise OSError(f"could not write {p}")
 
     atomic_write(path, _write)
-
-
-def ink_to_gray(ink: Tensor) -> np.ndarray:
-    """(H, W) ink in [0, 1] -> uint8 image, white paper and dark ink."""
-    return np.round((1.0 - ink.detach().clamp(0, 1).cpu().numpy()) * 255).astype(np.uint8)
-
-
-def overlay(ink: Tensor, reference: Tensor) -> np.ndarray:
-    """The paper's difference picture (Fig. 5, 7), (H, W, 3) uint8 BGR.
-
-    Black where both have ink, green where the simulation has ink the reference
-    lacks, red where it lacks ink the reference has (thresholds at 0.5).
-    """
-    a = (ink > 0.5).cpu().numpy()
-    b = (reference > 0.5).cpu().numpy()
-    out = np.full(a.shape + (3,), 255, dtype=np.uint8)
-    out[a & b] = (0, 0, 0)
-    out[a & ~b] = (0, 170, 0)
-    out[~a & b] = (0, 0, 220)
-    return out
 
 
 def summary_panel(reference: Tensor, initial: Tensor, optimized: Tensor, size: int = 256):

@@ -12,6 +12,7 @@ from torch.utils.data import Dataset
 
 from torchcalli.data.build import check_shards, read_index
 from torchcalli.errors import TorchcalliError
+from torchcalli.imaging import composite
 from torchcalli.io import parse_json
 from torchcalli.traj import MAX_ORDER
 
@@ -106,7 +107,7 @@ class TrajectoryDataset(Dataset):
         node_mask = torch.arange(nodes.shape[-1])[None] < columns[:, None]
         return {
             "char": row["char"],
-            "glyph": 1.0 - torch.prod(1.0 - masks, dim=0),
+            "glyph": composite(masks),
             "masks": masks,
             "optimized": get("optimized").float() / 255.0,
             "nodes": nodes,

@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchcalli.imaging import composite  # re-exported: torchcalli.optimize.composite
+
 __all__ = ["composite", "iou"]
 
 
@@ -20,8 +22,3 @@ def iou(ink: Tensor, reference: Tensor) -> Tensor:
     inter = (a & b).sum((-2, -1)).float()
     union = (a | b).sum((-2, -1)).float()
     return torch.where(union > 0, inter / union.clamp_min(1), torch.ones_like(union))
-
-
-def composite(strokes: Tensor) -> Tensor:
-    """Stack stroke images (S, H, W) into the character (H, W): ink = 1 - prod(1 - ink_s)."""
-    return 1.0 - torch.prod(1.0 - strokes.clamp(0, 1), dim=0)

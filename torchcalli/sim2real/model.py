@@ -20,6 +20,7 @@ from torch import Tensor
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import Footprint
+from torchcalli.imaging import composite
 from torchcalli.render import SplatConfig, render_footprint
 from torchcalli.robot.config import RobotConfig
 from torchcalli.schedule import Schedule
@@ -177,7 +178,7 @@ def render(
             [fresh[rows.index(i)][None] if redo[i] else images[i][None] for i in range(b)]
         )
     keep = strokes.to(theta)[:, :, None, None]
-    ink = 1.0 - torch.prod(1.0 - images.clamp(0, 1) * keep, dim=1)  # the drawn strokes only
+    ink = composite(images * keep, dim=1)  # the drawn strokes only
     for effect, sl in zip(layout.effects, layout.slices, strict=True):
         if effect.stage == "image":
             ink = effect.image(ink, theta[:, sl], scene.canvas.mm_per_px)

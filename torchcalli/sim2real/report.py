@@ -8,10 +8,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
+from torchcalli.imaging import ink_to_gray
 from torchcalli.io import atomic_dir
-from torchcalli.pipeline import ink_to_gray
 from torchcalli.sim2real import where
 from torchcalli.sim2real.catalog import save_effects
 
@@ -38,10 +37,6 @@ FILES = (
 def _png(path: Path, image: np.ndarray) -> None:
     if not cv2.imwrite(str(path), image):
         raise OSError(f"could not write {path}")
-
-
-def _gray(ink: np.ndarray) -> np.ndarray:
-    return ink_to_gray(torch.from_numpy(np.ascontiguousarray(ink)))
 
 
 def _fmt(v) -> str:
@@ -148,9 +143,9 @@ def write_diagnosis(
         small = diagnosis.observed_small
         _png(tmp / "overlay.png", where.overlay_map(diagnosis.aligned, diagnosis.simulated))
         _png(tmp / "overlay_fitted.png", where.overlay_map(small, diagnosis.fitted))
-        _png(tmp / "observed.png", _gray(diagnosis.aligned))
-        _png(tmp / "simulated.png", _gray(diagnosis.simulated))
-        _png(tmp / "fitted.png", _gray(diagnosis.fitted))
+        _png(tmp / "observed.png", ink_to_gray(diagnosis.aligned))
+        _png(tmp / "simulated.png", ink_to_gray(diagnosis.simulated))
+        _png(tmp / "fitted.png", ink_to_gray(diagnosis.fitted))
         _png(tmp / "strokes.png", where.stroke_error_chart(diagnosis.gap))
         _png(tmp / "widths.png", where.width_chart(diagnosis.gap))
         if tensorboard:

@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from torchcalli.canvas import Canvas
-from torchcalli.optimize import composite
+from torchcalli.imaging import composite, gray_to_ink
 from torchcalli.sim2real import where
 from torchcalli.sim2real.catalog import CATALOG
 from torchcalli.sim2real.diagnose import DiagnoseConfig, select_effects, stroke_regions
@@ -220,8 +220,7 @@ def _registration_entry(observed, aligned, simulated, reg) -> dict:
 
 def observed_ink(scan: Tensor | np.ndarray) -> np.ndarray:
     """A uint8 gray scan (white paper, dark ink) as ink in [0, 1]."""
-    gray = scan.numpy() if isinstance(scan, Tensor) else np.asarray(scan)
-    return 1.0 - gray.astype(np.float64) / 255.0
+    return gray_to_ink(scan)
 
 
 def stroke_references(ink: np.ndarray, character, canvas: Canvas, radius_mm: float = 4.0):

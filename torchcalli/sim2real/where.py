@@ -42,9 +42,9 @@ from scipy.spatial import cKDTree
 from torch import Tensor
 
 from torchcalli.errors import TorchcalliError
+from torchcalli.imaging import composite, overlay
 from torchcalli.io import c_stderr_silenced
 from torchcalli.optimize import iou as _iou_tensor
-from torchcalli.pipeline import overlay
 
 __all__ = [
     "PARTS",
@@ -779,7 +779,7 @@ def gap(
     p = obs.shape[0]
     mm_per_px = size_mm / p
     px_area = mm_per_px**2
-    sim = 1.0 - np.prod(1.0 - strokes, axis=0)  # torchcalli.optimize.composite
+    sim = composite(strokes)
     obs_mask, sim_mask = _inked(obs), _inked(sim)
     foot = _inked(strokes)  # (S, P, P)
 
@@ -871,7 +871,7 @@ def gap(
 def overlay_map(observed: np.ndarray, simulated: np.ndarray) -> np.ndarray:
     """The paper's difference picture of observation against simulation, (P, P, 3) uint8 BGR.
 
-    :func:`torchcalli.pipeline.overlay` with the observation as the ink and the
+    :func:`torchcalli.imaging.overlay` with the observation as the ink and the
     simulation as the reference: black where both have ink, green where the
     observation has ink the simulation lacks (extra), red where simulated ink
     was not observed (missing); ink > 0.5.
@@ -886,7 +886,7 @@ def overlay_map(observed: np.ndarray, simulated: np.ndarray) -> np.ndarray:
         raise TorchcalliError(
             f"observed and simulated must have one shape, got {obs.shape}, {sim.shape}"
         )
-    return overlay(torch.from_numpy(obs), torch.from_numpy(sim))
+    return overlay(obs, sim)
 
 
 _GREEN, _RED, _BLUE, _GRAY = (0, 170, 0), (0, 0, 220), (200, 120, 0), (120, 120, 120)

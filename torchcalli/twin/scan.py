@@ -22,7 +22,7 @@ Tone: with v = 1 - ink the page's relative reflectance (1 paper, 0 full ink),
 ``gray = ink_black + (paper_white - ink_black) * v ** gamma``: gamma > 1 darkens
 the mid-tones, gamma < 1 lightens them. With the neutral settings (no blur, no
 noise, gamma 1, levels 255 / 0, no misregistration, no JPEG) the scan is
-:func:`torchcalli.pipeline.ink_to_gray`'s rule ``round((1 - ink) * 255)`` exactly.
+:func:`torchcalli.imaging.ink_to_gray`'s rule ``round((1 - ink) * 255)`` exactly.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ import numpy as np
 
 from torchcalli.checks import check_enabled, check_ranges
 from torchcalli.errors import TorchcalliError
+from torchcalli.imaging import ink_to_gray
 
 __all__ = ["ScanConfig", "apply", "page_matrix", "validate", "warp_page"]
 
@@ -214,7 +215,7 @@ def apply(
         raise TorchcalliError("twin.scan: ink has NaN or infinite values")
     ink = np.clip(ink, 0.0, 1.0)
     if not cfg.enabled:
-        return np.round((1.0 - ink) * 255.0).astype(np.uint8), _identity_truth()
+        return ink_to_gray(ink), _identity_truth()
 
     shift = [float(v) for v in cfg.shift_mm]
     truth = {
