@@ -18,11 +18,11 @@ import torch
 from torch import Tensor
 
 from torchcalli.canvas import Canvas
-from torchcalli.optimize import composite
+from torchcalli.imaging import composite, gray_to_ink
 from torchcalli.sim2real import where
 from torchcalli.sim2real.catalog import CATALOG
 from torchcalli.sim2real.diagnose import DiagnoseConfig, select_effects, stroke_regions
-from torchcalli.sim2real.model import Layout, Scene, render
+from torchcalli.sim2real.model import Layout, Scene, check_dipped, render
 from torchcalli.simulate import as_brush, simulate
 
 __all__ = ["Diagnosis", "diagnose", "contrast", "simulated_ink", "significant", "SIGNIFICANT"]
@@ -84,7 +84,11 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
         cfg: diagnosis settings.
     Returns:
         :class:`Diagnosis`.
+    Raises:
+        TorchcalliError: before any work, for a run whose schedule carries the brush
+            between strokes (``schedule.dip_every`` not 1), which the model cannot follow.
     """
+    check_dipped(result.schedule)
     cfg = DiagnoseConfig() if cfg is None else cfg
     cfg.check()
     t0 = time.perf_counter()
@@ -228,8 +232,7 @@ def _registration_entry(observed, aligned, simulated, reg) -> dict:
 
 def observed_ink(scan: Tensor | np.ndarray) -> np.ndarray:
     """A uint8 gray scan (white paper, dark ink) as ink in [0, 1]."""
-    gray = scan.numpy() if isinstance(scan, Tensor) else np.asarray(scan)
-    return 1.0 - gray.astype(np.float64) / 255.0
+    return gray_to_ink(scan)
 
 
 def stroke_references(ink: np.ndarray, character, canvas: Canvas, radius_mm: float = 4.0):
