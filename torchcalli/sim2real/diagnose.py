@@ -215,16 +215,32 @@ def fit_hypotheses(
     dtype = torch.float64
     observed = observed.to(dtype)
     n_folds, n_strokes = held.shape
-    rows = [(h, f) for h in range(len(hypotheses)) for f in range(n_folds)]
-    fold_of = torch.tensor([f for _, f in rows])
+    # every (hypothesis, fold) problem from its start, and from each other start of its
+    # effects not warm-started (Effect.restarts); the best fit of each problem is kept
+    tries = [
+        [{}]
+        + [
+            {name: alt}
+            for name in names
+            if not (warm and name in warm)
+            for alt in CATALOG[name].restarts
+        ]
+        for names in hypotheses
+    ]
+    rows = [(h, f, t) for h in range(len(hypotheses)) for f in range(n_folds) for t in tries[h]]
+    fold_of = torch.tensor([f for _, f, _ in rows])
     identity, start = layout.column("identity"), layout.column("start")
     scale = layout.column("scale")
-    active = torch.stack([layout.mask(hypotheses[h]) for h, _ in rows])
+    active = torch.stack([layout.mask(hypotheses[h]) for h, _, _ in rows])
     x0 = torch.where(active, start, identity).to(dtype)
-    for b, (h, f) in enumerate(rows):
+    for b, (h, f, other) in enumerate(rows):
         for name in hypotheses[h]:
+            sl = layout.slices[layout.index(name)]
             if warm and name in warm:
-                x0[b, layout.slices[layout.index(name)]] = warm[name][f].to(dtype)
+                x0[b, sl] = warm[name][f].to(dtype)
+            for pname, value in other.get(name, {}).items():
+                pnames = [p.name for p in CATALOG[name].params]
+                x0[b, sl.start + pnames.index(pname)] = value
     one_stroke = n_strokes == 1
     writes = held[fold_of] if one_stroke else ~held[fold_of]  # (B, S) training strokes
     row_mask = train.to(dtype)[fold_of].reshape(len(rows), -1)  # (B, H W)
@@ -262,7 +278,7 @@ def fit_hypotheses(
         return r, jac
 
     solver = lm.LMConfig(max_iters=cfg.max_iters, cost_tol=1e-5, step_tol=1e-5)
-    x, _ = lm.solve(
+    x, info = lm.solve(
         residual,
         x0,
         jacobian=jacobian,
@@ -271,6 +287,14 @@ def fit_hypotheses(
         active=active,
         cfg=solver,
     )
+    cost = info.cost[:, -1]
+    best = {}
+    for b, (h, f, _) in enumerate(rows):
+        if (h, f) not in best or cost[b] < cost[best[h, f]]:
+            best[h, f] = b
+    keep = torch.tensor(list(best.values()))  # (hypothesis, fold) order
+    x, active, fold_of = x[keep], active[keep], fold_of[keep]
+    rows = list(best)
     with torch.no_grad():
         scored = torch.cat(
             [

@@ -23,6 +23,7 @@ from torch import Tensor
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import Footprint
+from torchcalli.imaging import composite
 from torchcalli.render import SplatConfig, render_footprint
 from torchcalli.schedule import Schedule, sample_times
 from torchcalli.simulate import simulate, stroke_footprints
@@ -86,7 +87,7 @@ def _sign(rng: np.random.Generator) -> float:
 
 def _union(strokes: Tensor) -> np.ndarray:
     """(S, H, W) stroke ink -> (H, W) the page's."""
-    return (1.0 - torch.prod(1.0 - strokes.clamp(0, 1), dim=0)).numpy()
+    return composite(strokes).numpy()
 
 
 def _strokes_ink(world: World, strokes, schedule: Schedule | None = None) -> np.ndarray:

@@ -26,7 +26,8 @@ from torchcalli.checks import check_ranges
 from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
 from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
-from torchcalli.optimize import composite, iou, optimize_loaded, setup
+from torchcalli.imaging import composite
+from torchcalli.optimize import iou, optimize_loaded, setup
 from torchcalli.sim2real import families, where
 from torchcalli.sim2real.diagnose import NONE, UNEXPLAINED, DiagnoseConfig
 from torchcalli.sim2real.run import diagnose, observed_ink

@@ -109,12 +109,14 @@ class Written:
 
 class Effect:
     """One candidate effect. Subclasses set ``name``, ``stage``, ``params``, ``doc``
-    and override the hook of their stage."""
+    and override the hook of their stage; ``restarts`` are other starts of the fit
+    (``{parameter: value}``), for effects whose fit has more than one basin."""
 
     name: ClassVar[str]
     stage: ClassVar[str]
     params: ClassVar[tuple[Param, ...]]
     doc: ClassVar[str] = ""
+    restarts: ClassVar[tuple[dict, ...]] = ()
 
     def points(self, points: Tensor, theta: Tensor, written: Written) -> Tensor:
         """(N, M, 3) mm handle path -> the executed one; theta (N, k)."""

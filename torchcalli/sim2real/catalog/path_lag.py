@@ -68,6 +68,9 @@ class PathLag(Effect):
         Param("height", 1.0, 0.5, 0.0, 1.0, 1.0),
         Param("carried", 1.0, 0.5, 0.0, 1.0, 1.0),
     )
+    # a lag that trails by more than a mark's width has a basin of its own: the
+    # brush's friction snap makes the misfit bumpy in time_s
+    restarts = ({"time_s": 0.15}, {"time_s": 0.3})
 
     def points(self, points, theta, written: Written):
         on = (theta[:, :3].sum(1) > 0).nonzero().flatten()
