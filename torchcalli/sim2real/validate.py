@@ -25,8 +25,8 @@ from torchcalli.chars import embedded_characters, load_character
 from torchcalli.checks import check_ranges
 from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
 from torchcalli.errors import TorchcalliError
-from torchcalli.lm import LMConfig
 from torchcalli.imaging import composite
+from torchcalli.lm import LMConfig
 from torchcalli.optimize import iou, optimize_loaded, setup
 from torchcalli.sim2real import families, where
 from torchcalli.sim2real.diagnose import NONE, UNEXPLAINED, DiagnoseConfig
