@@ -62,7 +62,7 @@ def _row(r: dict) -> str:
     )
 
 
-def _tables(rows: list[dict], source: str) -> None:
+def _tables(rows: list[dict], source: str) -> dict:
     from torchcalli.sim2real.validate import summarise
 
     s = summarise(rows)
