@@ -28,6 +28,7 @@ from torchcalli.sim2real.catalog import (
     save_effects,
 )
 from torchcalli.sim2real.catalog import ink_depletion as ink_depletion_module
+from torchcalli.sim2real.catalog import touch_down as touch_down_module
 from torchcalli.sim2real.catalog import tracking_lag as tracking_lag_module
 from torchcalli.sim2real.model import Layout, Scene, render
 from torchcalli.simulate import render_jacobian, render_points, simulate
@@ -58,9 +59,11 @@ TEST_POINT = {
         "lighten": 0.4,
     },
     "paper_bleed": {"sigma_mm": 0.6, "gain": 0.2},
-    "width_scale": {"scale": 1.15},
+    "width_scale": {"scale": 1.15, "offset_mm": 0.3},
     "registration": {"shift_x_mm": 1.5, "shift_y_mm": -1.0, "rotation_deg": 2.0, "scale": 1.03},
     "brush_response": {"length_mm": 3.0},
+    "touch_down": {"distance_mm": 3.0, "ramp_mm": 4.0},
+    "lift": {"shortfall_mm": 5.0},
 }
 
 BRUSH_RESPONSE_LIFTED = (
@@ -345,6 +348,74 @@ def test_width_scale_multiplies_widths(brush):
     torch.testing.assert_close(
         out.width, fp.width * torch.tensor([[1.2], [0.5], [2.0]], dtype=F64), atol=1e-12, rtol=0
     )
+    for key in ("root", "direction", "length"):
+        torch.testing.assert_close(getattr(out, key), getattr(fp, key), atol=0, rtol=0)
+
+
+def test_width_scale_offset_widens_every_touching_mark(brush):
+    pts = three_strokes(30)
+    pts[0, 20:, 2] = -1.0  # the line lifted off for its last samples
+    fp, _ = brush.footprints(pts)
+    touching = fp.width > 0
+    assert bool((~touching).any()) and bool(touching.any())
+    params = ({"offset_mm": 0.8}, {"scale": 0.77, "offset_mm": 0.83}, {"offset_mm": -0.5})
+    out = get("width_scale").footprint(fp, pts, rows("width_scale", *params), written(3))
+    wider = out.width - fp.width
+    torch.testing.assert_close(wider[0][touching[0]], torch.full_like(wider[0][touching[0]], 0.8))
+    expect = 0.77 * fp.width[1] + 0.83
+    torch.testing.assert_close(out.width[1][touching[1]], expect[touching[1]])
+    assert bool((out.width[2] >= 0).all())  # narrowed, never below nothing
+    torch.testing.assert_close(out.width[2], (fp.width[2] - 0.5).clamp_min(0))
+    # a lifted mark stays lifted: the offset acts only where the brush touches
+    torch.testing.assert_close(out.width[~touching], fp.width[~touching], atol=0, rtol=0)
+    for key in ("root", "direction", "length"):
+        torch.testing.assert_close(getattr(out, key), getattr(fp, key), atol=0, rtol=0)
+
+
+def _arc(pts: torch.Tensor) -> torch.Tensor:
+    """(M,) mm xy arc length along a (1, M, 3) stroke."""
+    step = (pts[0, 1:, :2] - pts[0, :-1, :2]).norm(dim=-1)
+    return torch.cat((torch.zeros(1, dtype=F64), step.cumsum(0)))
+
+
+def test_touch_down_removes_ink_at_the_start_and_not_the_end(brush):
+    pts = straight(81)  # 80 mm, 1 mm a sample, pressed throughout
+    pts[0, :5, 2] = -1.0  # the brush meets the paper at x = 25 mm
+    fp, _ = brush.footprints(pts)
+    since = _arc(pts) - 5.0
+    effect = get("touch_down")
+    out = effect.footprint(fp, pts, rows("touch_down", {"distance_mm": 4.0}), written(1))
+    w, late = fp.width[0], out.width[0]
+    assert bool((late[since <= 4.0 - touch_down_module.KNEE_MM] <= 0).all())  # no ink yet
+    torch.testing.assert_close(late[since >= 4.0], w[since >= 4.0], atol=0, rtol=0)
+    torch.testing.assert_close(late[since < 0], w[since < 0], atol=0, rtol=0)  # still lifted
+    # the press ramp: from RAMP_FROM of the width where the ink begins to full over ramp_mm
+    slow = {"distance_mm": 4.0, "ramp_mm": 10.0}
+    out = effect.footprint(fp, pts, rows("touch_down", slow), written(1))
+    ramp = (since > 4.0) & (since < 4.0 - touch_down_module.KNEE_MM + 10.0)
+    share = out.width[0, ramp] / w[ramp]
+    assert bool((share < 1).all()) and bool((share.diff() > 0).all())
+    # golden: RAMP_FROM + (1 - RAMP_FROM) smoothstep(u / ramp_mm), u from where ink begins
+    u = ((since[ramp] - 4.0 + touch_down_module.KNEE_MM) / 10.0).clamp(0, 1)
+    lo = touch_down_module.RAMP_FROM
+    torch.testing.assert_close(share, lo + (1 - lo) * u * u * (3 - 2 * u))
+    torch.testing.assert_close(out.width[0, 40:], w[40:], atol=0, rtol=0)  # the end unchanged
+    for key in ("root", "direction", "length"):
+        torch.testing.assert_close(getattr(out, key), getattr(fp, key), atol=0, rtol=0)
+
+
+def test_lift_removes_ink_at_the_end_and_not_the_start(brush):
+    pts = straight(81)
+    pts[0, -6:, 2] = -1.0  # the last mark on the paper at x = 94 mm
+    fp, _ = brush.footprints(pts)
+    left = 74.0 - _arc(pts)
+    out = get("lift").footprint(fp, pts, rows("lift", {"shortfall_mm": 15.0}), written(1))
+    w, short = fp.width[0], out.width[0]
+    assert bool((short[(left <= 15.0 - touch_down_module.KNEE_MM) & (left >= 0)] <= 0).all())
+    torch.testing.assert_close(short[left >= 15.0], w[left >= 15.0], atol=0, rtol=0)
+    torch.testing.assert_close(short[left < 0], w[left < 0], atol=0, rtol=0)  # still lifted
+    fading = (left > 13.0) & (left < 15.0)
+    assert bool((short[fading] > 0).all()) and bool((short[fading] < w[fading]).all())
     for key in ("root", "direction", "length"):
         torch.testing.assert_close(getattr(out, key), getattr(fp, key), atol=0, rtol=0)
 

@@ -7,12 +7,12 @@ An effect acts at one stage of the model's writing of a character:
 
 ``points`` effects change the executed handle path (``tracking_lag``,
 ``height_offset``), ``footprint`` effects the marks (``width_scale``,
-``ink_depletion``, ``brush_response``) and ``image`` effects the ink on the page
-or its scan (``paper_bleed``, ``registration``). Each has a few parameters with
-an identity value (no effect), a value to start a fit from and box bounds. A new
-effect is one new module here that subclasses :class:`Effect` and calls
-:func:`register`; the diagnosis fits every registered effect and
-:class:`EffectBrush` plugs the fitted ones into the optimiser.
+``ink_depletion``, ``brush_response``, ``touch_down``, ``lift``) and ``image``
+effects the ink on the page or its scan (``paper_bleed``, ``registration``). Each
+has a few parameters with an identity value (no effect), a value to start a fit
+from and box bounds. A new effect is one new module here that subclasses
+:class:`Effect` and calls :func:`register`; the diagnosis fits every registered
+effect and :class:`EffectBrush` plugs the fitted ones into the optimiser.
 
 Parameters arrive batched: ``theta`` (N, k), one row per stroke problem (N = B S
 in the diagnosis, where every (hypothesis, fold) problem has its own values).
@@ -165,6 +165,8 @@ _MODULES = (
     "width_scale",
     "registration",
     "brush_response",
+    "touch_down",
+    "lift",
 )
 
 
