@@ -805,7 +805,10 @@ def test_save_load_round_trip(tmp_path):
         assert v1.dtype == F64
         torch.testing.assert_close(v1, v2, atol=0, rtol=0)  # floats written exactly
     # parameters left out take their identity; an empty list is no effect
-    assert fitted_effects([{"name": "width_scale"}])[0][1].tolist() == [1.0]
+    assert fitted_effects([{"name": "width_scale"}])[0][1].tolist() == [1.0, 0.0]
+    # an effects.yaml written before width_scale had an offset still loads
+    old = fitted_effects([{"name": "width_scale", "params": {"scale": 1.2}}])
+    assert old[0][1].tolist() == [1.2, 0.0]
     path.write_text("effects: []\n", encoding="utf-8")
     assert load_effects(path) == []
 
