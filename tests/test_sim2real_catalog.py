@@ -750,7 +750,18 @@ def test_effect_brush_in_simulate(brush):
     torch.testing.assert_close(simulate(strokes, bled, canvas), wide, atol=0, rtol=0)
 
 
-def test_effect_brush_jacobian_equals_finite_differences(brush):
+@pytest.mark.parametrize(
+    "effects",
+    [
+        {"width_scale": {"scale": 1.2}},
+        {
+            "width_scale": {"scale": 1.1, "offset_mm": 0.6},
+            "touch_down": {"distance_mm": 2.0, "ramp_mm": 3.0},
+            "lift": {"shortfall_mm": 1.5},
+        },
+    ],
+)
+def test_effect_brush_jacobian_equals_finite_differences(brush, effects):
     canvas = Canvas(size_mm=30.0, pixels=24)
     batch = OrderBatch.build([3, 4], 16, dtype=F64)
     nodes = torch.zeros(2, 3, 5, dtype=F64)
@@ -760,7 +771,7 @@ def test_effect_brush_jacobian_equals_finite_differences(brush):
         nodes[b, 1, : n + 1] = 8 + 10 * tau**2 + 3 * b
         nodes[b, 2, : n + 1] = 2.0 + 0.6 * torch.sin(3 * tau)
     widened = EffectBrush(
-        brush, [(get("width_scale"), values("width_scale", scale=1.2))], SPEED, 30.0
+        brush, [(get(name), values(name, **point)) for name, point in effects.items()], SPEED, 30.0
     )
     images, jac = render_jacobian(nodes, batch, widened, canvas)
     torch.testing.assert_close(
