@@ -212,7 +212,15 @@ def test_a_small_shift_of_the_writing_stays_in_the_gap(run):
     assert abs(fitted["shift_y_mm"]) < 0.1, fitted
 
 
-@pytest.mark.parametrize("name, values", [("width_scale", [0.8]), ("brush_response", [4.0])])
+@pytest.mark.parametrize(
+    "name, values",
+    [
+        ("width_scale", [0.8, 0.0]),
+        ("brush_response", [4.0]),
+        ("touch_down", [3.0, 0.0]),
+        ("lift", [6.0]),
+    ],
+)
 def test_effects_without_a_twin_counterpart_are_found_in_their_own_model(run, name, values):
     """Catalog effects the twin has no module for: an observation the model writes with
     the effect at a known value is diagnosed as that effect, near that value."""
@@ -232,7 +240,7 @@ def test_effects_without_a_twin_counterpart_are_found_in_their_own_model(run, na
     d = diagnose(result, cfg, observed, DiagnoseConfig())
     assert d.report["verdict"]["primary"] == name
     fitted = list(d.report["chosen"]["params"][name].values())
-    assert fitted == pytest.approx(values, rel=0.25)
+    assert fitted == pytest.approx(values, rel=0.25, abs=0.1)  # abs: a parameter at identity
 
 
 def test_bristles_are_not_confidently_attributed(run):
