@@ -28,6 +28,7 @@ from torchcalli.sim2real.catalog import (
     save_effects,
 )
 from torchcalli.sim2real.catalog import ink_depletion as ink_depletion_module
+from torchcalli.sim2real.catalog import mark_shift as mark_shift_module
 from torchcalli.sim2real.catalog import touch_down as touch_down_module
 from torchcalli.sim2real.catalog import tracking_lag as tracking_lag_module
 from torchcalli.sim2real.model import Layout, Scene, render
@@ -64,6 +65,7 @@ TEST_POINT = {
     "brush_response": {"length_mm": 3.0},
     "touch_down": {"distance_mm": 3.0, "ramp_mm": 4.0},
     "lift": {"shortfall_mm": 5.0},
+    "mark_shift": {"along_mm": 1.5},
 }
 
 BRUSH_RESPONSE_LIFTED = (
@@ -420,6 +422,23 @@ def test_lift_removes_ink_at_the_end_and_not_the_start(brush):
         torch.testing.assert_close(getattr(out, key), getattr(fp, key), atol=0, rtol=0)
 
 
+def test_mark_shift_moves_marks_along_the_motion(brush):
+    along_x = straight(41)  # 80 mm along +x
+    down = along_x[:, :, [1, 0, 2]].flip(1)  # the same line along -y
+    still = straight(41, length=0.0)  # the handle stands still: no direction
+    effect = get("mark_shift")
+    for pts, direction in ((along_x, (1.0, 0.0)), (down, (0.0, -1.0)), (still, (0.0, 0.0))):
+        fp, _ = brush.footprints(pts)
+        for along in (1.5, -0.8):
+            out = effect.footprint(fp, pts, rows("mark_shift", {"along_mm": along}), written(1))
+            # 2 mm a sample: the direction's length is 2 / (2 + MOVING_MM)
+            scale = 2.0 / (2.0 + mark_shift_module.MOVING_MM) if direction != (0.0, 0.0) else 0.0
+            expect = torch.tensor(direction, dtype=F64) * along * scale
+            torch.testing.assert_close(out.root - fp.root, expect.expand_as(fp.root))
+            for key in ("width", "direction", "length"):
+                torch.testing.assert_close(getattr(out, key), getattr(fp, key), atol=0, rtol=0)
+
+
 def _step_in_press(m: int = 30, split: float = 0.5, before: float = 1.0, after: float = 3.0):
     t = torch.linspace(0, 1, m, dtype=F64)
     z = torch.where(t < split, before + 0 * t, after + 0 * t)
@@ -758,6 +777,7 @@ def test_effect_brush_in_simulate(brush):
             "width_scale": {"scale": 1.1, "offset_mm": 0.6},
             "touch_down": {"distance_mm": 2.0, "ramp_mm": 3.0},
             "lift": {"shortfall_mm": 1.5},
+            "mark_shift": {"along_mm": 0.7},
         },
     ],
 )

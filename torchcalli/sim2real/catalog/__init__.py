@@ -7,8 +7,8 @@ An effect acts at one stage of the model's writing of a character:
 
 ``points`` effects change the executed handle path (``tracking_lag``,
 ``height_offset``), ``footprint`` effects the marks (``width_scale``,
-``ink_depletion``, ``brush_response``, ``touch_down``, ``lift``) and ``image``
-effects the ink on the page or its scan (``paper_bleed``, ``registration``). Each
+``ink_depletion``, ``brush_response``, ``touch_down``, ``lift``, ``mark_shift``) and
+``image`` effects the ink on the page or its scan (``paper_bleed``, ``registration``). Each
 has a few parameters with an identity value (no effect), a value to start a fit
 from and box bounds. A new effect is one new module here that subclasses
 :class:`Effect` and calls :func:`register`; the diagnosis fits every registered
@@ -167,6 +167,7 @@ _MODULES = (
     "brush_response",
     "touch_down",
     "lift",
+    "mark_shift",
 )
 
 

@@ -21,7 +21,7 @@ class Lift(Effect):
     name = "lift"
     stage = "footprint"
     doc = "no ink over the last mm of a stroke's path: the flick ends early"
-    params = (Param("shortfall_mm", 0.0, 2.0, 0.0, 40.0, 3.0, "mm"),)
+    params = (Param("shortfall_mm", 0.0, 2.0, 0.0, 40.0, 10.0, "mm"),)
 
     def footprint(self, fp, points, theta, written: Written):
         _, left = contact_arc(points, fp.width)

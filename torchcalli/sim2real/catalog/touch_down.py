@@ -45,7 +45,7 @@ class TouchDown(Effect):
     stage = "footprint"
     doc = "no ink for the first mm after the brush meets the paper, then a slower press"
     params = (
-        Param("distance_mm", 0.0, 2.0, 0.0, 20.0, 2.0, "mm"),
+        Param("distance_mm", 0.0, 2.0, 0.0, 20.0, 5.0, "mm"),
         Param("ramp_mm", 0.0, 2.0, 0.0, 30.0, 3.0, "mm"),
     )
 
