@@ -5,6 +5,10 @@
     python scripts/diagnose.py char=思 simulated=SIM observed=SCAN [out_dir=...]
     python scripts/diagnose.py scans=SCANS.yaml [out_dir=...] [fit=false]
 
+Any form takes ``effects=EFFECTS.yaml`` (another diagnosis's ``effects.yaml``):
+its effects are applied unchanged to each scan and ``diagnosis.json`` reports
+the registered gap without and with them under ``given_effects``.
+
 SCAN is a PNG or JPEG of the written character (white paper, dark ink, the
 character box's framing; a small misalignment and another resolution are
 allowed). The first form diagnoses against the simulation of the run in DIR
@@ -64,11 +68,12 @@ class DiagnoseJobConfig:
     out_dir: str | None = None
     char: str | None = None
     simulated: str | None = None
+    effects: str | None = None  # an effects.yaml to apply unchanged (given_effects)
     tensorboard: bool = True
     diagnose: DiagnoseConfig = field(default_factory=DiagnoseConfig)
 
 
-KEYS = ("char", "run_dir", "observed", "rescans", "out_dir", "simulated", "scans")
+KEYS = ("char", "run_dir", "observed", "rescans", "out_dir", "simulated", "scans", "effects")
 prepare_argv(KEYS, schema=DiagnoseJobConfig)  # char=思 and paths as typed
 quiet_hydra()  # this job writes only its own outputs: no Hydra run folder, no log file
 
@@ -102,13 +107,21 @@ def _listed(value: Any) -> Any:
 def main(cfg: DictConfig) -> None:
     settings = DiagnoseConfig(**OmegaConf.to_container(cfg.diagnose, resolve=True))
     settings.check()
+    given = None
+    if cfg.effects and not cfg.fit:
+        raise TorchcalliError("effects=... needs fit=true: the given effects apply to each fit")
+    if cfg.effects:
+        from torchcalli.sim2real.catalog import load_effects
+
+        given = load_effects(_path(cfg.effects, "effects"))
     if cfg.scans:
         if cfg.run_dir or cfg.char or cfg.simulated or cfg.observed or cfg.rescans:
             raise TorchcalliError("give scans=SCANS.yaml alone: its entries name their scans")
         from torchcalli.sim2real.decompose import read_entries
 
         scans = _path(cfg.scans, "scans")
-        entries_multi(read_entries(scans), cfg, settings, Path("outputs") / "diagnose" / scans.stem)
+        default = Path("outputs") / "diagnose" / scans.stem
+        entries_multi(read_entries(scans), cfg, settings, default, given)
         return
     if cfg.run_dir and (cfg.char or cfg.simulated):
         raise TorchcalliError("give either run_dir=DIR or char=... simulated=SIM, not both")
@@ -132,12 +145,12 @@ def main(cfg: DictConfig) -> None:
             item |= {"simulated": _path(cfg.simulated, "simulated"), "char": str(cfg.char)}
         entry = make_entry(item, Path(to_absolute_path(".")), 0)
         default = Path("outputs") / "diagnose" / f"{entry.char}-{entry.observed[0].stem}"
-        entries_multi([entry], cfg, settings, default)
+        entries_multi([entry], cfg, settings, default, given)
         return
-    single(cfg, settings, _path(observed, "observed"))
+    single(cfg, settings, _path(observed, "observed"), given)
 
 
-def single(cfg: DictConfig, settings: DiagnoseConfig, scan: Path) -> None:
+def single(cfg: DictConfig, settings: DiagnoseConfig, scan: Path, given: list | None) -> None:
     """One scan: today's diagnosis folder, with its decomposition."""
     from torchcalli.sim2real.decompose import decompose, register_scans
     from torchcalli.sim2real.report import write_diagnosis
@@ -172,7 +185,7 @@ def single(cfg: DictConfig, settings: DiagnoseConfig, scan: Path) -> None:
         reference = resample(simulated, int(app.canvas.eval_pixels))
         result, reg = recover_trajectory(character, simulated, app)
         recovered = (character, reg)
-    diagnosis = diagnose(result, app, observed, settings)
+    diagnosis = diagnose(result, app, observed, settings, given)
     raw, registered, _ = register_scans(
         [observed], reference, float(app.canvas.size_mm), result.char, [str(scan)]
     )
@@ -196,7 +209,17 @@ def single(cfg: DictConfig, settings: DiagnoseConfig, scan: Path) -> None:
         f"{result.char}: {v['primary']}{effects}; IoU {g['iou']:.3f}, contour "
         f"{g['contour_mm']['mean']:.2f} mm, {diagnosis.report['time_s']['total']:.1f} s"
     )
+    _print_given(diagnosis.report)
     print(f"outputs: {where}")
+
+
+def _print_given(report: dict) -> None:
+    given = report["given_effects"]
+    if given is not None:
+        print(
+            f"given effects: registered gap {given['gap_before']:.1f} -> "
+            f"{given['gap_after']:.1f} ({100 * given['shrink']:.0f} % shrink)"
+        )
 
 
 def _write_run(folder: Path, result, character, app) -> None:
@@ -208,7 +231,9 @@ def _write_run(folder: Path, result, character, app) -> None:
     write_metrics(folder, result.metrics)
 
 
-def entries_multi(entries: list, cfg: DictConfig, settings: DiagnoseConfig, default: Path) -> None:
+def entries_multi(
+    entries: list, cfg: DictConfig, settings: DiagnoseConfig, default: Path, given: list | None
+) -> None:
     """Several scans and entries: the decomposition of each, and each scan's diagnosis."""
     import time
 
@@ -227,7 +252,7 @@ def entries_multi(entries: list, cfg: DictConfig, settings: DiagnoseConfig, defa
         if cfg.fit:
             result, app, character = p.run()
             for path, scan in zip(p.entry.observed, p.scans, strict=True):
-                diagnoses.append((path, diagnose(result, app, scan, settings)))
+                diagnoses.append((path, diagnose(result, app, scan, settings, given)))
         else:
             result = app = character = None
         rows.append(p.summary([(path, d.report) for path, d in diagnoses]))

@@ -13,15 +13,16 @@ import pytest
 import torch
 
 from tests.conftest import REPO, twin, unsolved_run
+from torchcalli.canvas import Canvas
 from torchcalli.chars import load_character
 from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
 from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
 from torchcalli.optimize import initial_result, optimize_loaded, setup
-from torchcalli.sim2real.catalog import CATALOG, save_effects
+from torchcalli.sim2real.catalog import CATALOG, get, save_effects
 from torchcalli.sim2real.diagnose import DiagnoseConfig
 from torchcalli.sim2real.model import Layout, Scene, render
-from torchcalli.sim2real.run import diagnose, observed_ink
+from torchcalli.sim2real.run import diagnose, given_gap, observed_ink
 from torchcalli.sim2real.validate import _reference_iou
 from torchcalli.simulate import as_brush
 from torchcalli.twin import TwinConfig, write_twin
@@ -217,8 +218,11 @@ def test_a_small_shift_of_the_writing_stays_in_the_gap(run):
     [
         ("width_scale", [0.8, 0.0]),
         ("brush_response", [4.0]),
-        ("touch_down", [3.0, 0.0]),
+        # 6 mm: the first 3 mm of 大's three strokes change the image less than the
+        # scan's noise (IoU 0.995, verdict none); the marks after them cover most of it
+        ("touch_down", [6.0, 0.0]),
         ("lift", [6.0]),
+        ("mark_shift", [1.0]),
     ],
 )
 def test_effects_without_a_twin_counterpart_are_found_in_their_own_model(run, name, values):
@@ -241,6 +245,36 @@ def test_effects_without_a_twin_counterpart_are_found_in_their_own_model(run, na
     assert d.report["verdict"]["primary"] == name
     fitted = list(d.report["chosen"]["params"][name].values())
     assert fitted == pytest.approx(values, rel=0.25, abs=0.1)  # abs: a parameter at identity
+
+
+def test_given_effects_shrink_the_gap_they_wrote_and_not_the_registration(run):
+    """Effects fitted elsewhere, applied unchanged: the right ones close the gap they
+    made, the wrong direction widens it, a registration is each scan's own."""
+    result, cfg = run
+    layout = Layout.of()
+    theta = layout.column("identity").clone()
+    theta[layout.slices[layout.index("width_scale")]] = torch.tensor(
+        [0.8, -0.2], dtype=torch.float64
+    )
+    scene = Scene(
+        result.trajectory.double(),
+        result.schedule,
+        as_brush(cfg.brush),
+        Canvas(size_mm=cfg.canvas.size_mm, pixels=96),
+        cfg.splat,
+    )
+    with torch.no_grad():
+        observed = render(scene, layout, theta[None], layout.mask(["width_scale"])[None])[0]
+    width, shift = get("width_scale"), get("registration")
+    right = given_gap(scene, observed, [(width, torch.tensor([0.8, -0.2]))])
+    assert right["gap_before"] > 1.0 and right["gap_after"] < 1e-9 and right["shrink"] > 0.999
+    assert right["iou_after"] > right["iou_before"]
+    wrong = given_gap(
+        scene, observed, [(width, torch.tensor([1.2, 0.0])), (shift, torch.tensor([1, 0, 0, 1.0]))]
+    )
+    assert wrong["gap_before"] == pytest.approx(right["gap_before"], rel=1e-12)
+    assert wrong["shrink"] < 0 and wrong["not_carried"] == ["registration"]
+    assert [e["name"] for e in wrong["effects"]] == ["width_scale"]
 
 
 def test_bristles_are_not_confidently_attributed(run):
@@ -306,6 +340,7 @@ def test_script_writes_the_diagnosis(run_dir):
     out = run_dir / "diagnosis"
     report = json.loads((out / "diagnosis.json").read_text())
     assert set(report) >= {"verdict", "gap", "effects", "where", "registration"}
+    assert report["given_effects"] is None  # no effects=
     assert "registration" in report["verdict"]["effects"]
     assert {e["name"] for e in report["effects"]} == set(CATALOG)
     for e in report["effects"]:
@@ -316,6 +351,56 @@ def test_script_writes_the_diagnosis(run_dir):
         assert (out / name).is_file()
     assert any((out / "tensorboard").iterdir())
     assert (out / "effects.yaml").read_text().startswith("effects:")
+
+
+def test_script_applies_given_effects(run_dir, tmp_path):
+    given = tmp_path / "effects.yaml"
+    given.write_text(
+        "effects:\n  - {name: width_scale, params: {scale: 0.9}}\n"
+        "  - {name: registration, params: {shift_x_mm: 1.0}}\n",
+        encoding="utf-8",
+    )
+    out = tmp_path / "diag"
+    done = script(
+        f"run_dir={run_dir}",
+        f"observed={run_dir / 'scan.png'}",
+        f"out_dir={out}",
+        f"effects={given}",
+    )
+    assert done.returncode == 0, done.stderr
+    report = json.loads((out / "diagnosis.json").read_text())
+    g = report["given_effects"]
+    assert [e["name"] for e in g["effects"]] == ["width_scale"] and g["not_carried"] == [
+        "registration"
+    ]
+    assert g["effects"][0]["params"]["scale"] == pytest.approx(0.9)
+    assert g["gap_before"] > 0 and g["shrink"] == pytest.approx(
+        1 - g["gap_after"] / g["gap_before"]
+    )
+    assert "given effects: registered gap" in done.stdout
+    assert "Given effects" in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["effects={tmp}/missing.yaml"], "does not exist"),
+        (["effects={tmp}/bad.yaml"], "no parameter 'size'"),
+        (
+            ["effects={tmp}/bad.yaml", "observed=[{run}/scan.png,{run}/scan.png]", "fit=false"],
+            "fit=true",
+        ),
+    ],
+)
+def test_script_refuses_bad_given_effects(run_dir, tmp_path, args, message):
+    (tmp_path / "bad.yaml").write_text("effects: [{name: width_scale, params: {size: 2}}]\n")
+    args = [a.format(tmp=tmp_path, run=run_dir) for a in args]
+    if not any(a.startswith("observed=") for a in args):
+        args.append(f"observed={run_dir / 'scan.png'}")
+    done = script(f"run_dir={run_dir}", f"out_dir={tmp_path / 'diag'}", *args)
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "diag").exists()
 
 
 @pytest.mark.parametrize(

@@ -420,10 +420,15 @@ class Prepared:
                     "folder": f"{e.name}/{folder}",
                     "verdict": report["verdict"],
                     "iou": report["gap"]["iou"],
+                    "given_effects": _given_row(report.get("given_effects")),
                 }
                 for folder, (path, report) in zip(self.folders(), reports, strict=False)
             ],
         }
+
+
+def _given_row(given: dict | None) -> dict | None:
+    return None if given is None else {k: given[k] for k in ("gap_before", "gap_after", "shrink")}
 
 
 def prepare(entry: Entry) -> Prepared:

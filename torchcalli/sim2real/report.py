@@ -120,6 +120,16 @@ def markdown(report: dict) -> str:
             "Plan for them: `python scripts/optimize.py char=... "
             "sim2real.effects=<this folder>/effects.yaml`.",
         ]
+    given = report.get("given_effects")
+    if given:
+        names = ", ".join(e["name"] for e in given["effects"]) or "none carried over"
+        lines += [
+            "",
+            f"**Given effects** ({names}), applied unchanged: the registered gap "
+            f"{given['gap_before']:.1f} -> {given['gap_after']:.1f} "
+            f"({100 * given['shrink']:.0f} % shrink), IoU {given['iou_before']:.3f} -> "
+            f"{given['iou_after']:.3f}.",
+        ]
     lines += [
         "",
         "## Where, per stroke",

@@ -19,13 +19,22 @@ from torch import Tensor
 
 from torchcalli.canvas import Canvas
 from torchcalli.imaging import composite, gray_to_ink
+from torchcalli.optimize import iou
 from torchcalli.sim2real import where
 from torchcalli.sim2real.catalog import CATALOG
 from torchcalli.sim2real.diagnose import DiagnoseConfig, select_effects, stroke_regions
 from torchcalli.sim2real.model import Layout, Scene, check_dipped, render
 from torchcalli.simulate import as_brush, simulate
 
-__all__ = ["Diagnosis", "diagnose", "contrast", "simulated_ink", "significant", "SIGNIFICANT"]
+__all__ = [
+    "Diagnosis",
+    "diagnose",
+    "given_gap",
+    "contrast",
+    "simulated_ink",
+    "significant",
+    "SIGNIFICANT",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,7 +83,13 @@ def simulated_ink(result, app) -> tuple[Tensor, np.ndarray]:
     return strokes, composite(strokes).numpy()
 
 
-def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = None) -> Diagnosis:
+def diagnose(
+    result,
+    app,
+    observed: np.ndarray,
+    cfg: DiagnoseConfig | None = None,
+    given: list | None = None,
+) -> Diagnosis:
     """Diagnose the gap between a run's simulation and the observed writing.
 
     Args:
@@ -82,6 +97,8 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
         app: its :class:`~torchcalli.config.AppConfig` (brush, canvas, splat).
         observed: (H, W) observed ink in [0, 1] (any resolution, the character box).
         cfg: diagnosis settings.
+        given: [(effect, values (k,))] fitted elsewhere (``load_effects``), applied
+            unchanged: the report's ``given_effects`` (see :func:`given_gap`).
     Returns:
         :class:`Diagnosis`.
     Raises:
@@ -117,6 +134,7 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
         return scene, torch.from_numpy(where.sample(aligned, pixels)), regions
 
     scene, small, regions = on_raster(int(cfg.pixels))
+    given_effects = None if given is None else given_gap(scene, small, given)
     chosen = select_effects(
         scene,
         small,
@@ -180,6 +198,7 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
             for f in chosen["close_call"]
         ],
         "held_out": chosen["held_out"],
+        "given_effects": given_effects,
         "where": [
             {k: st[k] for k in ("index", "iou", "missing_fraction", "extra_fraction", "parts")}
             | {"contour_mm": st["contour_mm"], "width_ratio": st["width"]["ratio_mean"]}
@@ -198,6 +217,32 @@ def diagnose(result, app, observed: np.ndarray, cfg: DiagnoseConfig | None = Non
         gap=gap,
         effects=effects,
     )
+
+
+def given_gap(scene: Scene, observed: Tensor, effects: list) -> dict:
+    """The registered gap (summed squared ink error on the diagnosis raster) without and
+    with effects fitted elsewhere, unchanged. A ``registration`` among them is not
+    carried over: each scan is registered on its own."""
+    layout = Layout.of()
+    kept = [(e, v) for e, v in effects if e.name != "registration"]
+    theta = layout.column("identity").clone()
+    for effect, values in kept:
+        theta[layout.slices[layout.index(effect.name)]] = values.to(theta)
+    names = [e.name for e, _ in kept]
+    both = torch.stack((layout.column("identity"), theta))
+    with torch.no_grad():
+        ink = render(scene, layout, both, torch.stack((layout.mask([]), layout.mask(names))))
+    observed = observed.to(ink)
+    before, after = (float(((im - observed) ** 2).sum()) for im in ink)
+    return {
+        "effects": [{"name": e.name, "params": e.describe(v.tolist())} for e, v in kept],
+        "not_carried": [e.name for e, _ in effects if e.name == "registration"],
+        "gap_before": before,
+        "gap_after": after,
+        "shrink": 1.0 - after / before if before > 0 else 0.0,
+        "iou_before": float(iou(ink[0], observed)),
+        "iou_after": float(iou(ink[1], observed)),
+    }
 
 
 #: A registration transform this large is an effect of its own: the page was off.
