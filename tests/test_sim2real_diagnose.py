@@ -159,6 +159,31 @@ def test_an_added_effect_must_beat_the_chosen_ones_fitted_further(monkeypatch):
     assert len(out["rounds"]) == 2 and len(out["rounds"][1]) == 2
 
 
+@pytest.mark.parametrize("min_gain, verdict", [(0.25, []), (0.1, ["mark_shift", "lift"])])
+def test_small_effects_add_up_to_a_verdict(monkeypatch, min_gain, verdict):
+    """Two effects each under min_shrink (15 %, 12 % held out) that together shrink the
+    held-out gap by 25 %: a verdict when min_gain lets the second in, else unexplained."""
+    from torchcalli.sim2real import diagnose as diagnose_module
+
+    heldout_after = {("mark_shift",): 85.0, ("lift",): 88.0, ("mark_shift", "lift"): 75.0}
+
+    def fake_fit(scene, observed, hypotheses, folds, cfg, warm=None):
+        return [
+            diagnose_module.Fit(h, {}, 100.0, heldout_after[h], 0.9, len(h), {n: None for n in h})
+            for h in hypotheses
+        ]
+
+    monkeypatch.setattr(diagnose_module, "fit_hypotheses", fake_fit)
+    regions = torch.zeros(4, 8, 8, dtype=torch.bool)
+    for s in range(4):
+        regions[s, 2 * s : 2 * s + 2] = True
+    cfg = DiagnoseConfig(candidates=["mark_shift", "lift"], min_gain=min_gain)
+    out = diagnose_module.select_effects(None, torch.zeros(8, 8), regions, 0.8, cfg)
+    assert out["verdict"]["effects"] == verdict
+    assert out["verdict"]["primary"] == (verdict[0] if verdict else "unexplained")
+    assert (out["chosen"] is None) == (not verdict)
+
+
 def test_ink_running_dry_is_ink_depletion(run):
     d = diagnosed(run, twin(ink={"capacity_mm2": 250.0}))  # runs dry in each long stroke
     assert d.report["verdict"]["primary"] == "ink_depletion"

@@ -8,7 +8,8 @@ and scored on the fold's held-out strokes (the pixels that stroke owns, within
 a few mm of its simulated ink); one more problem per hypothesis fits all strokes
 for the reported parameters. Effects are added greedily: the one that shrinks
 the held-out gap most, penalised by its parameter count, then the next one as
-long as it shrinks what is left significantly.
+long as it shrinks what is left by ``min_gain``; the set explains the gap when it
+shrinks the held-out gap by ``min_shrink``.
 
 Verdict: the chosen effects; ``none`` when the gap is no larger than the scan's
 noise allows; ``unexplained`` when no candidate shrinks the held-out gap by
@@ -54,7 +55,9 @@ class DiagnoseConfig:
         region_mm: a stroke owns the pixels within this distance of its simulated ink.
         min_shrink: an effect explains the gap when it shrinks the held-out gap by
             at least this fraction.
-        min_gain: a further effect must shrink the held-out gap that is left by this.
+        min_gain: a further effect must shrink the held-out gap that is left by this
+            (the set grows from the best single effect, even one below ``min_shrink``;
+            on real scans, whose rest is several small effects, 0.02 lets them add up).
         param_penalty: score = held-out gap (1 + param_penalty k), k parameters.
         max_effects: at most this many effects in a verdict.
         none_iou: the gap is within the scan's noise (and the rasterisers' few
@@ -383,7 +386,9 @@ def select_effects(
         close = [_fit_dict(f) for f in fine]
         best = ranked[int(fine[1].score(cfg.param_penalty) < fine[0].score(cfg.param_penalty))]
     chosen = None
-    if best.shrink >= cfg.min_shrink and not within_noise:
+    if not within_noise:
+        # from the best single effect even below min_shrink: small effects may add up
+        # (real writing); the verdict needs min_shrink of the set (below)
         chosen = best
         while len(chosen.effects) < min(cfg.max_effects, len(names)):
             # effects that on their own shrank the held-out gap by min_gain of what the
@@ -409,6 +414,8 @@ def select_effects(
             if gain < cfg.min_gain or not better:
                 break
             chosen = nxt
+        if chosen.shrink < cfg.min_shrink:
+            chosen = None
     if within_noise:
         verdict = {"primary": NONE, "effects": []}
     elif chosen is not None:
