@@ -35,7 +35,10 @@ of several characters. SCANS.yaml (paths relative to its folder)::
 SCANS.yaml. It writes into ``out_dir`` (default ``outputs/diagnose/<yaml stem>``,
 or ``<char>-<scan>`` for the shorthand)::
 
-    diagnosis.json       {"entries": [{"char", "observed", "decomposition", "diagnoses"}]}
+    diagnosis.json       {"entries": [{"char", "observed", "decomposition", "diagnoses"}],
+                          "shared": the shared fit (several characters) or null}
+    shared_effects.yaml  the effects the scans' diagnoses chose, fitted once over all
+                         of them (held out by character), for sim2real.effects=
     report.md            the decomposition of every entry: one table, one figure
     decomposition.png
     <name>/              per entry: the recovered run (simulated:), and per scan
@@ -257,7 +260,14 @@ def entries_multi(
             result = app = character = None
         rows.append(p.summary([(path, d.report) for path, d in diagnoses]))
         written.append((p, result, app, character, diagnoses))
-    summary = {"entries": rows, "time_s": {"total": time.perf_counter() - t0}}
+    shared = _shared([(p.entry.char, d) for p, *_, ds in written for _, d in ds], settings)
+    summary = {
+        "entries": rows,
+        "shared": None
+        if shared is None
+        else {k: shared[k] for k in ("effects", "heldout", "shrink")},
+        "time_s": {"total": time.perf_counter() - t0},
+    }
 
     def fill(tmp: Path) -> None:
         from torchcalli.sim2real.report import write_diagnosis
@@ -270,6 +280,12 @@ def entries_multi(
             for name, (_, d) in zip(p.folders()[: len(diagnoses)], diagnoses, strict=True):
                 write_diagnosis(folder / name, d, tensorboard=bool(cfg.tensorboard))
         write_decomposition(tmp, summary)
+        if shared is not None:
+            from torchcalli.sim2real.catalog import save_effects
+
+            (tmp / "shared_effects.yaml").write_text(
+                save_effects(shared["values"]), encoding="utf-8"
+            )
 
     atomic_dir(out, fill, RECOVERED, key)
     for row in rows:
@@ -281,7 +297,25 @@ def entries_multi(
         )
         ceiling = "-" if dec["ceiling_iou"] is None else f"{dec['ceiling_iou']:.3f}"
         print(f"{row['name']}: gap {dec['gap']:.3f} = {parts}; ceiling IoU {ceiling}")
+    if shared is not None:
+        held = ", ".join(f"{h['char']} {100 * h['shrink']:.0f} %" for h in shared["heldout"])
+        names = ", ".join(e["name"] for e in shared["effects"])
+        print(f"shared effects ({names}), each character held out: {held}")
     print(f"outputs: {out} ({summary['time_s']['total']:.1f} s)")
+
+
+def _shared(diagnosed: list, settings: DiagnoseConfig) -> dict | None:
+    """The effects the scans' diagnoses chose (but the registration), fitted once over
+    all of them, each character held out in turn; None with one character or none chosen."""
+    import torch
+
+    from torchcalli.sim2real.shared import fit_shared
+
+    names = [e.name for _, d in diagnosed for e, _ in d.effects if e.name != "registration"]
+    if len({c for c, _ in diagnosed}) < 2 or not names:
+        return None
+    scans = [(c, d.scene, torch.from_numpy(d.observed_small)) for c, d in diagnosed]
+    return fit_shared(scans, list(dict.fromkeys(names)), settings)
 
 
 if __name__ == "__main__":

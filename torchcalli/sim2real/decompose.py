@@ -420,6 +420,7 @@ class Prepared:
                     "folder": f"{e.name}/{folder}",
                     "verdict": report["verdict"],
                     "iou": report["gap"]["iou"],
+                    "heldout_shrink": (report.get("chosen") or {}).get("heldout_shrink"),
                     "given_effects": _given_row(report.get("given_effects")),
                 }
                 for folder, (path, report) in zip(self.folders(), reports, strict=False)

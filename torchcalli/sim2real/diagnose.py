@@ -191,6 +191,40 @@ class Fit:
         return self.heldout_after * (1.0 + penalty * self.n_params)
 
 
+def solve_params(
+    residual: Callable[[Tensor, Tensor], Tensor],
+    x0: Tensor,
+    active: Tensor,
+    layout: Layout,
+    cfg: DiagnoseConfig,
+) -> tuple[Tensor, lm.LMInfo]:
+    """LM on effect parameters (B, P) within the catalog's bounds, ``active`` (B, P) the
+    ones each problem varies; the Jacobian by forward differences of those only (a
+    hypothesis has a few of the catalog's P), every perturbed problem in one batch:
+    the model is smooth in its parameters and float64, so a step of 1e-4 of each
+    parameter's scale is accurate to about that."""
+    scale, upper = layout.column("scale").to(x0), layout.column("upper").to(x0)
+
+    def jacobian(x: Tensor, index: Tensor) -> tuple[Tensor, Tensor]:
+        with torch.no_grad():
+            r = residual(x, index)
+            rows_j, cols_j = active[index].nonzero(as_tuple=True)
+            step = FD_STEP * scale[cols_j]
+            step = torch.where(x[rows_j, cols_j] + step > upper[cols_j], -step, step)
+            shifted = x[rows_j].clone()
+            shifted[torch.arange(len(rows_j)), cols_j] += step
+            moved = residual(shifted, index[rows_j])
+        jac = torch.zeros(len(index), r.shape[1], x.shape[1], dtype=x.dtype)
+        jac[rows_j, :, cols_j] = (moved - r[rows_j]) / step[:, None]
+        return r, jac
+
+    solver = lm.LMConfig(max_iters=cfg.max_iters, cost_tol=1e-5, step_tol=1e-5)
+    lower = layout.column("lower").to(x0)
+    return lm.solve(
+        residual, x0, jacobian=jacobian, lower=lower, upper=upper, active=active, cfg=solver
+    )
+
+
 def fit_hypotheses(
     scene: Scene,
     observed: Tensor,
@@ -261,35 +295,7 @@ def fit_hypotheses(
         r_prior = prior * (x - identity.to(x)) / scale.to(x) * active[index].to(x)
         return torch.cat((r_img, r_prior), dim=1)
 
-    upper = layout.column("upper").to(dtype)
-
-    def jacobian(x: Tensor, index: Tensor) -> tuple[Tensor, Tensor]:
-        # forward differences of the active parameters only (a hypothesis has a few of
-        # the catalog's P), every perturbed problem in one batch; the model is smooth
-        # in its parameters and float64, so a step of 1e-4 of the parameter's scale
-        # is accurate to about that
-        with torch.no_grad():
-            r = residual(x, index)
-            rows_j, cols_j = active[index].nonzero(as_tuple=True)
-            step = FD_STEP * scale.to(x)[cols_j]
-            step = torch.where(x[rows_j, cols_j] + step > upper[cols_j], -step, step)
-            shifted = x[rows_j].clone()
-            shifted[torch.arange(len(rows_j)), cols_j] += step
-            moved = residual(shifted, index[rows_j])
-        jac = torch.zeros(len(index), r.shape[1], x.shape[1], dtype=x.dtype)
-        jac[rows_j, :, cols_j] = (moved - r[rows_j]) / step[:, None]
-        return r, jac
-
-    solver = lm.LMConfig(max_iters=cfg.max_iters, cost_tol=1e-5, step_tol=1e-5)
-    x, info = lm.solve(
-        residual,
-        x0,
-        jacobian=jacobian,
-        lower=layout.column("lower").to(dtype),
-        upper=upper,
-        active=active,
-        cfg=solver,
-    )
+    x, info = solve_params(residual, x0, active, layout, cfg)
     cost = info.cost[:, -1]
     best = {}
     for b, (h, f, _) in enumerate(rows):

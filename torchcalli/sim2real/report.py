@@ -247,6 +247,17 @@ def _part(dec: dict, key: str) -> str:
     return f"{v:.3f}" if share is None else f"{v:.3f} ({100 * share:.0f} %)"
 
 
+def _verdict(d: dict) -> str:
+    """``primary`` or ``effect+effect (shrink %)`` of one scan's diagnosis row."""
+    effects = [e for e in d["verdict"]["effects"] if e != "registration"]
+    if not effects:
+        return d["verdict"]["primary"]
+    shrink = d.get("heldout_shrink")
+    tail = "" if shrink is None else f" ({100 * shrink:.0f} %)"
+    extra = " + registration" if "registration" in d["verdict"]["effects"] else ""
+    return "+".join(effects) + extra + tail
+
+
 def write_decomposition(folder: Path, summary: dict) -> None:
     """Write the top of a several-scan diagnosis into ``folder``: ``diagnosis.json``,
     ``report.md`` (one table, one figure) and ``decomposition.png``."""
@@ -267,7 +278,7 @@ def write_decomposition(folder: Path, summary: dict) -> None:
     ]
     for r in rows:
         dec = r["decomposition"]
-        verdicts = ", ".join(d["verdict"]["primary"] for d in r["diagnoses"]) or "-"
+        verdicts = "; ".join(_verdict(d) for d in r["diagnoses"]) or "-"
         lines.append(
             f"| {r['name']} | {r['char']} | {len(r['observed'])} | {dec['sheets']} | "
             f"{dec['gap']:.3f} | "
@@ -279,7 +290,20 @@ def write_decomposition(folder: Path, summary: dict) -> None:
         "![decomposition](decomposition.png)",
         "",
         "A part these scans cannot tell is '-' and stays in the part before it. Each scan's "
-        "own diagnosis is in its entry's folder (`diagnosis-*/report.md`).",
+        "own diagnosis is in its entry's folder (`diagnosis-*/report.md`); a verdict's "
+        "percentage is its held-out shrink.",
         "",
     ]
+    shared = summary.get("shared")
+    if shared:
+        held = ", ".join(
+            f"{h['char']} {h['gap_before']:.1f} -> {h['gap_after']:.1f} ({100 * h['shrink']:.0f} %)"
+            for h in shared["heldout"]
+        )
+        lines += [
+            f"**Shared effects** ({', '.join(e['name'] for e in shared['effects'])}), fitted "
+            f"once over all scans (`shared_effects.yaml`); each character's summed squared "
+            f"ink error without and with them fitted on the others: {held}.",
+            "",
+        ]
     (folder / "report.md").write_text("\n".join(lines), encoding="utf-8")

@@ -50,6 +50,7 @@ class Diagnosis:
             observation there.
         gap: the full :func:`~torchcalli.sim2real.where.gap` dict.
         effects: [(effect, values (k,))] chosen, for ``effects.yaml``.
+        scene: the model on the diagnosis raster (for :mod:`~torchcalli.sim2real.shared`).
     """
 
     report: dict
@@ -59,6 +60,7 @@ class Diagnosis:
     observed_small: np.ndarray
     gap: dict
     effects: list
+    scene: Scene | None = None
 
 
 def contrast(ink: np.ndarray, simulated: np.ndarray) -> np.ndarray:
@@ -216,6 +218,7 @@ def diagnose(
         observed_small=small.numpy(),
         gap=gap,
         effects=effects,
+        scene=scene,
     )
 
 
