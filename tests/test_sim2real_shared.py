@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
+
+import cv2
 import pytest
 import torch
 
-from tests.conftest import twin
-from tests.test_sim2real_diagnose import app
+from tests.conftest import twin, unsolved_run
+from tests.test_sim2real_diagnose import app, script
 from torchcalli.chars import load_character
 from torchcalli.errors import TorchcalliError
 from torchcalli.optimize import initial_result, setup
@@ -53,3 +56,32 @@ def test_a_shared_fit_needs_two_characters(scans):
         fit_shared(one * 2, ["height_offset"], DiagnoseConfig())
     with pytest.raises(TorchcalliError, match="no effect to share"):
         fit_shared(scans, ["registration"], DiagnoseConfig())
+
+
+def test_the_script_writes_the_shared_effects(tmp_path):
+    """Two characters' run directories, each with its twin scan of the low sheet: the
+    scans= form fits the sheet once over both and writes it for the optimiser."""
+    from torchcalli.pipeline import load_run
+
+    lines = ["entries:"]
+    for char in CHARS[:2]:
+        run_dir = unsolved_run(tmp_path / char, char, 256)
+        result, cfg = load_run(run_dir)
+        scan = write_twin(result, twin(calibration=LOW_SHEET), cfg)
+        cv2.imwrite(str(run_dir / "scan.png"), scan.observed.numpy())
+        lines += [
+            f"  - char: {char}",
+            f"    run_dir: {run_dir}",
+            f"    observed: {run_dir / 'scan.png'}",
+        ]
+    (tmp_path / "scans.yaml").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    out = tmp_path / "diag"
+    args = [f"scans={tmp_path / 'scans.yaml'}", f"out_dir={out}", "tensorboard=false"]
+    done = script(*args, "diagnose.candidates=[height_offset]")
+    assert done.returncode == 0, done.stderr
+    shared = json.loads((out / "diagnosis.json").read_text())["shared"]
+    assert [h["char"] for h in shared["heldout"]] == list(CHARS[:2])
+    assert all(h["shrink"] > 0.5 for h in shared["heldout"]), shared["heldout"]
+    assert (out / "shared_effects.yaml").read_text().startswith("effects:\n- name: height_offset")
+    assert "shared effects (height_offset)" in done.stdout
+    assert "Shared effects" in (out / "report.md").read_text()
