@@ -1,5 +1,5 @@
 # The authors' scans (shared/realdata/wang2020, beside the checkout), for
-#   python scripts/diagnose.py scans=docs/decomposition_scans.yaml out_dir=...
+#   python scripts/diagnose.py scans=docs/decomposition_scans.yaml out_dir=... diagnose.min_gain=0.02
 entries:
   - char: 思
     name: si-opt-dynamic

@@ -261,11 +261,15 @@ def entries_multi(
         rows.append(p.summary([(path, d.report) for path, d in diagnoses]))
         written.append((p, result, app, character, diagnoses))
     shared = _shared([(p.entry.char, d) for p, *_, ds in written for _, d in ds], settings)
+    if shared is not None:  # each scan's shrink under the effects fitted on other characters
+        scan_rows = [d for row in rows for d in row["diagnoses"]]
+        for d, held in zip(scan_rows, shared["scans"], strict=True):
+            d["shared_shrink"] = held["shrink"]
     summary = {
         "entries": rows,
         "shared": None
         if shared is None
-        else {k: shared[k] for k in ("effects", "heldout", "shrink")},
+        else {k: shared[k] for k in ("effects", "heldout", "scans", "shrink")},
         "time_s": {"total": time.perf_counter() - t0},
     }
 

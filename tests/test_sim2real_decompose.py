@@ -221,3 +221,18 @@ def test_the_authors_scans_of_si_add_up(realdata):
     d = got.to_dict()
     assert sum(d[k] for k in decompose.PARTS) == pytest.approx(d["gap"], abs=1e-9)
     assert 0 < d["ceiling_iou"] < 1 and d["measurement"] > 0
+
+
+def test_the_table_names_the_effects_short_of_a_verdict():
+    """A scan whose effects shrink the gap by less than a verdict needs still shows them."""
+    from torchcalli.sim2real.report import _verdict
+
+    registration = {"primary": "registration", "effects": ["registration"]}
+    short = {"effects": ["ink_depletion", "touch_down"], "heldout_shrink": 0.14}
+    assert _verdict({"verdict": registration, "reached": short}) == (
+        "registration (short: ink_depletion+touch_down 14 %)"
+    )
+    named = {"primary": "lift", "effects": ["lift", "registration"]}
+    row = {"verdict": named, "heldout_shrink": 0.31, "reached": short | {"effects": ["lift"]}}
+    assert _verdict(row) == "lift + registration (31 %)"
+    assert _verdict({"verdict": registration, "reached": None}) == "registration"

@@ -182,6 +182,10 @@ def test_small_effects_add_up_to_a_verdict(monkeypatch, min_gain, verdict):
     assert out["verdict"]["effects"] == verdict
     assert out["verdict"]["primary"] == (verdict[0] if verdict else "unexplained")
     assert (out["chosen"] is None) == (not verdict)
+    # short of a verdict, the set reached is still reported: mark_shift's 15 %
+    reached = out["reached"]
+    assert reached.effects == (tuple(verdict) or ("mark_shift",))
+    assert reached.shrink == pytest.approx(0.25 if verdict else 0.15)
 
 
 def test_ink_running_dry_is_ink_depletion(run):

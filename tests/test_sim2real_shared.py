@@ -43,6 +43,10 @@ def test_fitted_on_two_characters_the_sheet_improves_the_third(scans):
     for held in shared["heldout"]:  # each character, with the sheet fitted on the other two
         assert held["shrink"] > 0.8, held  # measured 0.91-0.92
     assert shared["shrink"] > 0.8
+    # per scan, in the order given; one scan a character here, so the same as its row
+    assert [r["char"] for r in shared["scans"]] == list(CHARS)
+    for row, held in zip(shared["scans"], shared["heldout"], strict=True):
+        assert row["shrink"] == pytest.approx(held["shrink"])
     # the values fitted on all three, applied unchanged to each: the gap shrinks as well
     for char, scene, observed in scans:
         assert given_gap(scene, observed, shared["values"])["shrink"] > 0.8, char
@@ -82,6 +86,9 @@ def test_the_script_writes_the_shared_effects(tmp_path):
     shared = json.loads((out / "diagnosis.json").read_text())["shared"]
     assert [h["char"] for h in shared["heldout"]] == list(CHARS[:2])
     assert all(h["shrink"] > 0.5 for h in shared["heldout"]), shared["heldout"]
+    rows = json.loads((out / "diagnosis.json").read_text())["entries"]
+    per_scan = [d["shared_shrink"] for r in rows for d in r["diagnoses"]]
+    assert per_scan == pytest.approx([h["shrink"] for h in shared["heldout"]])
     assert (out / "shared_effects.yaml").read_text().startswith("effects:\n- name: height_offset")
     assert "shared effects (height_offset)" in done.stdout
     assert "Shared effects" in (out / "report.md").read_text()

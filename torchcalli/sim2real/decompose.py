@@ -421,11 +421,16 @@ class Prepared:
                     "verdict": report["verdict"],
                     "iou": report["gap"]["iou"],
                     "heldout_shrink": (report.get("chosen") or {}).get("heldout_shrink"),
+                    "reached": _reached_row(report.get("reached")),
                     "given_effects": _given_row(report.get("given_effects")),
                 }
                 for folder, (path, report) in zip(self.folders(), reports, strict=False)
             ],
         }
+
+
+def _reached_row(reached: dict | None) -> dict | None:
+    return None if reached is None else {k: reached[k] for k in ("effects", "heldout_shrink")}
 
 
 def _given_row(given: dict | None) -> dict | None:

@@ -364,8 +364,9 @@ def select_effects(
             call between the two best single effects (None: no second look).
     Returns:
         ``{"verdict", "candidates": [Fit of each single effect], "rounds": [...],
-        "close_call": the finer fits' dicts or None, "chosen": Fit or None,
-        "held_out": bool, "time_s"}``.
+        "close_call": the finer fits' dicts or None, "chosen": Fit or None, "reached":
+        the set the greedy reached, the chosen one even below min_shrink (None within
+        noise), "held_out": bool, "time_s"}``.
     """
     cfg.check()
     t0 = time.perf_counter()
@@ -391,7 +392,7 @@ def select_effects(
         )
         close = [_fit_dict(f) for f in fine]
         best = ranked[int(fine[1].score(cfg.param_penalty) < fine[0].score(cfg.param_penalty))]
-    chosen = None
+    chosen = reached = None
     if not within_noise:
         # from the best single effect even below min_shrink: small effects may add up
         # (real writing); the verdict needs min_shrink of the set (below)
@@ -420,6 +421,7 @@ def select_effects(
             if gain < cfg.min_gain or not better:
                 break
             chosen = nxt
+        reached = chosen
         if chosen.shrink < cfg.min_shrink:
             chosen = None
     if within_noise:
@@ -434,6 +436,7 @@ def select_effects(
         "rounds": rounds,
         "close_call": close,
         "chosen": chosen,
+        "reached": reached,
         "held_out": regions.shape[0] > 1,
         "time_s": time.perf_counter() - t0,
     }

@@ -120,6 +120,14 @@ def markdown(report: dict) -> str:
             "Plan for them: `python scripts/optimize.py char=... "
             "sim2real.effects=<this folder>/effects.yaml`.",
         ]
+    reached = report.get("reached")
+    if reached and not chosen:
+        lines += [
+            "",
+            f"**Short of a verdict:** {', '.join(reached['effects'])} shrink the held-out gap "
+            f"by {100 * reached['heldout_shrink']:.0f} %, under the "
+            f"{100 * report['settings']['min_shrink']:.0f} % a verdict needs.",
+        ]
     given = report.get("given_effects")
     if given:
         names = ", ".join(e["name"] for e in given["effects"]) or "none carried over"
@@ -248,10 +256,15 @@ def _part(dec: dict, key: str) -> str:
 
 
 def _verdict(d: dict) -> str:
-    """``primary`` or ``effect+effect (shrink %)`` of one scan's diagnosis row."""
+    """``primary`` or ``effect+effect (shrink %)`` of one scan's diagnosis row; short of a
+    verdict, the set the selection reached and its shrink."""
     effects = [e for e in d["verdict"]["effects"] if e != "registration"]
     if not effects:
-        return d["verdict"]["primary"]
+        reached = d.get("reached")
+        if not reached:
+            return d["verdict"]["primary"]
+        short = "+".join(reached["effects"])
+        return f"{d['verdict']['primary']} (short: {short} {100 * reached['heldout_shrink']:.0f} %)"
     shrink = d.get("heldout_shrink")
     tail = "" if shrink is None else f" ({100 * shrink:.0f} %)"
     extra = " + registration" if "registration" in d["verdict"]["effects"] else ""
@@ -273,17 +286,20 @@ def write_decomposition(folder: Path, summary: dict) -> None:
         "ink; the parts add up to the gap (`torchcalli/sim2real/decompose.py` defines them).",
         "",
         "| entry | char | scans | sheets | gap | registration | systematic | random | "
-        "measurement | ceiling IoU | verdicts |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "measurement | ceiling IoU | verdicts | shared effects |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for r in rows:
         dec = r["decomposition"]
         verdicts = "; ".join(_verdict(d) for d in r["diagnoses"]) or "-"
+        shared_shrinks = "; ".join(
+            f"{100 * d['shared_shrink']:.0f} %" for d in r["diagnoses"] if "shared_shrink" in d
+        )
         lines.append(
             f"| {r['name']} | {r['char']} | {len(r['observed'])} | {dec['sheets']} | "
             f"{dec['gap']:.3f} | "
             + " | ".join(_part(dec, k) for k in _PART_COLOURS)
-            + f" | {_fmt(dec['ceiling_iou'])} | {verdicts} |"
+            + f" | {_fmt(dec['ceiling_iou'])} | {verdicts} | {shared_shrinks or '-'} |"
         )
     lines += [
         "",
@@ -291,7 +307,8 @@ def write_decomposition(folder: Path, summary: dict) -> None:
         "",
         "A part these scans cannot tell is '-' and stays in the part before it. Each scan's "
         "own diagnosis is in its entry's folder (`diagnosis-*/report.md`); a verdict's "
-        "percentage is its held-out shrink.",
+        "percentage is its held-out shrink; `short:` the effects that shrink it by less than "
+        "a verdict needs.",
         "",
     ]
     shared = summary.get("shared")
@@ -303,7 +320,8 @@ def write_decomposition(folder: Path, summary: dict) -> None:
         lines += [
             f"**Shared effects** ({', '.join(e['name'] for e in shared['effects'])}), fitted "
             f"once over all scans (`shared_effects.yaml`); each character's summed squared "
-            f"ink error without and with them fitted on the others: {held}.",
+            f"ink error without and with them fitted on the others: {held} (per scan in "
+            "the table's last column).",
             "",
         ]
     (folder / "report.md").write_text("\n".join(lines), encoding="utf-8")

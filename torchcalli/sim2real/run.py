@@ -184,14 +184,9 @@ def diagnose(
             }
             for f in chosen["candidates"]
         ],
-        "chosen": None
-        if chosen["chosen"] is None
-        else {
-            "effects": list(chosen["chosen"].effects),
-            "params": chosen["chosen"].params,
-            "heldout_shrink": chosen["chosen"].shrink,
-            "iou_after": chosen["chosen"].iou_after,
-        },
+        "chosen": _set_dict(chosen["chosen"]),
+        # what the effects explain even when it is short of a verdict (real scans)
+        "reached": _set_dict(chosen["reached"]),
         # the two best single effects refitted on the finer raster when they scored close
         "close_call": None
         if chosen["close_call"] is None
@@ -220,6 +215,18 @@ def diagnose(
         effects=effects,
         scene=scene,
     )
+
+
+def _set_dict(fit) -> dict | None:
+    """A set of effects' fit as diagnosis.json writes it (None: no set)."""
+    if fit is None:
+        return None
+    return {
+        "effects": list(fit.effects),
+        "params": fit.params,
+        "heldout_shrink": fit.shrink,
+        "iou_after": fit.iou_after,
+    }
 
 
 def given_gap(scene: Scene, observed: Tensor, effects: list) -> dict:

@@ -37,7 +37,8 @@ def fit_shared(
         ``{"effects": [{"name", "params"}] fitted on all scans, "values": [(effect,
         values (k,))] for ``save_effects``, "heldout": [{"char", "gap_before",
         "gap_after", "shrink"}] each character's summed squared ink error without and
-        with the effects fitted on the others, "shrink": of their sum}``.
+        with the effects fitted on the others, "scans": the same per scan, in the
+        order given, "shrink": of their sum}``.
     Raises:
         TorchcalliError: scans of fewer than two characters, or no effect to share.
     """
@@ -70,23 +71,31 @@ def fit_shared(
         return torch.cat(r, dim=1)
 
     x, _ = solve_params(residual, x0, active, layout, cfg)
-    heldout = []
+    rows = []  # each scan without and with the effects fitted on the other characters
     with torch.no_grad():
-        for f, held in enumerate(chars):
-            before = after = 0.0
-            for (c, scene, _), obs in zip(scans, observed, strict=True):
-                if c != held:
-                    continue
-                both = torch.stack((identity.to(dtype), x[f]))
-                images = render(
-                    scene, layout, both, torch.stack((torch.zeros_like(active[f]), active[f]))
-                )
-                before += float(((images[0].reshape(1, -1) - obs) ** 2).sum())
-                after += float(((images[1].reshape(1, -1) - obs) ** 2).sum())
-            shrink = 1.0 - after / before if before > 0 else 0.0
-            heldout.append(
-                {"char": held, "gap_before": before, "gap_after": after, "shrink": shrink}
+        for (c, scene, _), obs in zip(scans, observed, strict=True):
+            f = chars.index(c)
+            both = torch.stack((identity.to(dtype), x[f]))
+            mask = torch.stack((torch.zeros_like(active[f]), active[f]))
+            before, after = (
+                float(((im.reshape(1, -1) - obs) ** 2).sum())
+                for im in render(scene, layout, both, mask)
             )
+            rows.append({"char": c, "gap_before": before, "gap_after": after})
+    for r in rows:
+        r["shrink"] = _shrink(r["gap_before"], r["gap_after"])
+    heldout = []
+    for held in chars:
+        before = sum(r["gap_before"] for r in rows if r["char"] == held)
+        after = sum(r["gap_after"] for r in rows if r["char"] == held)
+        heldout.append(
+            {
+                "char": held,
+                "gap_before": before,
+                "gap_after": after,
+                "shrink": _shrink(before, after),
+            }
+        )
     values = [(CATALOG[n], layout.values(x[-1], n).detach()) for n in names]
     total_before = sum(h["gap_before"] for h in heldout)
     total_after = sum(h["gap_after"] for h in heldout)
@@ -94,5 +103,10 @@ def fit_shared(
         "effects": [{"name": e.name, "params": e.describe(v.tolist())} for e, v in values],
         "values": values,
         "heldout": heldout,
-        "shrink": 1.0 - total_after / total_before if total_before > 0 else 0.0,
+        "scans": rows,
+        "shrink": _shrink(total_before, total_after),
     }
+
+
+def _shrink(before: float, after: float) -> float:
+    return 1.0 - after / before if before > 0 else 0.0
