@@ -124,15 +124,27 @@ WIDENED = (
     "2 % and applies it; registered, the scan is best fitted by a thinning paper_bleed (61 %) "
     "over height_offset (50 %)"
 )
+#: width_scale's offset (a w + b) widens every mark as a bleed does: measured on 大
+BLURRED = (
+    "a blur of sigma 0.9 mm read at ink 0.35 widens every stroke by about 0.4 mm: "
+    "width_scale's offset fits it as well as paper_bleed (87 % against 94 % held out) and "
+    "wins the close call on the finer raster (95 % against 93 %)"
+)
 MISSED = {
     "sheet offset": WIDENED,
+    "bleed blur": BLURRED,
+    "lag second iso height rest": (
+        "two lags of 0.4 s in series with the height, from rest, leave 大 at IoU 0.986 with "
+        "the simulation, above none's 0.985, and no effect shrinks the gap by 80 % "
+        "(path_lag's fits end at 0.055 s, -9 % held out): verdict none"
+    ),
     "lag first iso height rest": (
         "a first-order lag of 0.18 s (3.6 mm at 20 mm/s) with the height: path_lag's fits "
         "from 0.05, 0.15 and 0.3 s all end away from it (4 % held-out shrink); paper_bleed "
         "takes the verdict at 30 %"
     ),
 }
-MISNAMED = {"sheet offset": WIDENED}
+MISNAMED = {"sheet offset": WIDENED, "bleed blur": BLURRED}
 
 
 def _cases(outside: bool, known: dict) -> list:
