@@ -4,7 +4,7 @@
 Reads ``DIR/result.pt`` and the run's configuration (``DIR/.hydra``), executes its
 robot program (``DIR/robot/program.npz``, planned here when absent) in the world
 of the preset (``conf/twin/<preset>.yaml``: ideal, arm, calibration, bristles,
-ink, paper, scan, realistic; override any effect parameter, e.g.
+ink, paper, scan, contact, realistic, wang2020; override any effect parameter, e.g.
 ``twin.calibration.height_mm=-1``) and writes ``DIR/twin/<preset>/``:
 ``observed.png`` (the scan: white paper, dark ink, the character box at
 ``canvas.eval_pixels``), ``captures/NN.png`` (the page after each stroke) and

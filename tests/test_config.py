@@ -137,6 +137,8 @@ def test_every_twin_preset_composes_and_builds(preset):
     if preset == "ideal":
         assert on == []
     elif preset == "realistic":
+        assert on == [e for e in EFFECTS if e != "contact"]
+    elif preset == "wang2020":  # the realistic world with the contact of real writing
         assert on == list(EFFECTS)
     else:
         assert on == [preset]

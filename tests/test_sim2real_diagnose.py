@@ -198,6 +198,15 @@ def test_ink_running_dry_is_ink_depletion(run):
     assert 25.0 < fitted["onset_mm2"] < 250.0
 
 
+def test_a_late_touch_down_is_touch_down(run):
+    """The twin's point lays no ink over the first 6 mm of each stroke (torchcalli.twin.contact)."""
+    still = {"scatter_mm": 0.0, "trail_mm": 0.0, "release_mm": 0.0}
+    d = diagnosed(run, twin(contact={"touch_mm": 6.0, "ramp_mm": 0.5, **still}))
+    assert d.report["verdict"]["primary"] == "touch_down"
+    # ink begins 6-6.5 mm into the contact: measured 6.8
+    assert 5.0 < d.report["chosen"]["params"]["touch_down"]["distance_mm"] < 8.0
+
+
 def test_bleeding_paper_is_paper_bleed(run):
     world = twin(paper={"wicking_mm_per_sqrt_s": 3.0, "carried": 0.8, "max_spread_mm": 2.5})
     d = diagnosed(run, world)

@@ -4,8 +4,9 @@ The world differs from the optimiser's model only through the effects that are
 switched on, each one module with its parameters in ``conf/twin/``:
 
     joint trajectory --arm--> executed brush tip (believed paper frame)
-        --calibration--> tip on the true paper --brush (bristles or the model's),
-        ink--> ink and dwell per stroke --paper--> the page --scan--> the image
+        --calibration--> tip on the true paper --contact--> the point's path
+        --brush (bristles or the model's), ink--> ink and dwell per stroke
+        --paper--> the page --scan--> the image
 
 Every effect off (preset ``ideal``), the twin writes what ``torchcalli.simulate``
 paints for the same trajectory. The schedule of the run (when the brush is
@@ -28,15 +29,15 @@ from torch import Tensor
 from torchcalli.checks import check_ranges
 from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.robot.program import APPROACH, DIP, LIFT, WRITE, check_on_sheet, paper_pose
-from torchcalli.twin import arm, bristles, calibration, ink, marks, paper, scan
+from torchcalli.twin import arm, bristles, calibration, contact, ink, marks, paper, scan
 from torchcalli.twin.raster import Raster, StrokePath
 
 __all__ = ["EFFECTS", "TwinConfig", "TwinScan", "as_twin_config", "stroke_paths", "write_twin"]
 
 #: The effects, in the order the world applies them.
-EFFECTS = ("arm", "calibration", "bristles", "ink", "paper", "scan")
+EFFECTS = ("arm", "calibration", "contact", "bristles", "ink", "paper", "scan")
 #: Independent random streams, one per consumer, spawned from the seed in this order.
-_STREAMS = ("bristles", "ink", "paper", "scan", "captures")
+_STREAMS = ("bristles", "ink", "paper", "scan", "captures", "contact")
 
 
 @dataclass
@@ -46,7 +47,7 @@ class TwinConfig:
     Attributes:
         name: the preset's name, recorded in ``truth.json``.
         supersample: the world paints on a raster this many times finer than the scan.
-        arm, calibration, bristles, ink, paper, scan: the effects, each with
+        arm, calibration, contact, bristles, ink, paper, scan: the effects, each with
             ``enabled`` and its parameters (see their modules).
     """
 
@@ -56,6 +57,7 @@ class TwinConfig:
     calibration: calibration.CalibrationConfig = field(
         default_factory=calibration.CalibrationConfig
     )
+    contact: contact.ContactConfig = field(default_factory=contact.ContactConfig)
     bristles: bristles.BristlesConfig = field(default_factory=bristles.BristlesConfig)
     ink: ink.InkConfig = field(default_factory=ink.InkConfig)
     paper: paper.PaperConfig = field(default_factory=paper.PaperConfig)
@@ -67,6 +69,7 @@ class TwinConfig:
         check_ranges("twin", self, {"supersample": (1, 8, True, True)}, integers=("supersample",))
         self.arm.check()
         self.calibration.check()
+        self.contact.check()
         self.bristles.check()
         self.ink.check()
         self.paper.check()
@@ -224,6 +227,7 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
     )
     streams = dict(zip(_STREAMS, np.random.SeedSequence(seed).spawn(len(_STREAMS)), strict=True))
     rng = {k: np.random.default_rng(v) for k, v in streams.items()}
+    paths = contact.apply(paths, cfg.contact, rng["contact"])
     brush = as_brush(app.brush)
     if cfg.bristles.enabled:  # the brush's load shared by its hairs, by the band each sweeps
         hairs = int(cfg.bristles.hairs)

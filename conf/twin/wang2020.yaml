@@ -1,0 +1,22 @@
+# The realistic world with the contact the paper authors' scans show (strokes starting
+# 2-4 mm late, hook flicks lost, each stroke about 1 mm off and differently on each
+# sheet) and their scanning (the page 1-3 mm off and 2-5 % small). docs/decomposition.md
+# gives its gap taken apart against the authors' scans.
+defaults:
+  - realistic
+  - _self_
+name: wang2020
+contact:
+  enabled: true
+  touch_mm: 3.0     # the median start is 2.1-4.2 mm late
+  ramp_mm: 1.5
+  release_mm: 0.5   # a flick at a light press loses its tail
+  # each stroke about 1 mm off ((x, y) sigma 0.8) and pressed about 0.5 mm more or less,
+  # new at each execution: the random part of 思's scans (0.150 against their 0.147)
+  scatter_mm: 0.8
+  press_scatter_mm: 0.5
+  trail_mm: 1.0     # of the ~1.4 mm that repeats, along the stroke (bristles drag some more)
+scan:
+  shift_mm: [-1.7, 1.4]
+  rotation_deg: 0.3
+  scale: 0.97

@@ -1,0 +1,106 @@
+"""The twin's contact: the touch-down, the release, the point's set (torchcalli.twin.contact)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.conftest import twin
+from tests.test_twin import app, initial, ink, simulated
+from torchcalli.errors import TorchcalliError
+from torchcalli.sim2real.decompose import decompose, register_scans
+from torchcalli.twin import TwinConfig, write_twin
+from torchcalli.twin.contact import ContactConfig, apply
+from torchcalli.twin.raster import StrokePath
+
+STILL = {"scatter_mm": 0.0, "trail_mm": 0.0, "release_mm": 0.0}
+
+
+def line(press, length_mm: float = 40.0) -> StrokePath:
+    """A stroke along +x at 0.2 mm a sample, pressed ``press`` (mm, or (K,) mm)."""
+    x = np.arange(0.0, length_mm + 1e-9, 0.2)
+    z = np.broadcast_to(np.asarray(press, dtype=float), x.shape)
+    return StrokePath(0, x / 20.0, np.column_stack((20.0 + x, 50.0 + 0 * x, z)), True)
+
+
+def contact(**settings) -> ContactConfig:
+    return ContactConfig(enabled=True, **settings)
+
+
+def test_off_the_paths_are_as_commanded():
+    path = line(2.0)
+    assert apply([path], ContactConfig(), np.random.default_rng(0))[0] is path
+
+
+def test_no_ink_over_the_touch_down_then_the_press_builds_up():
+    (out,) = apply(
+        [line(2.0)], contact(touch_mm=3.0, ramp_mm=1.5, **STILL), np.random.default_rng(0)
+    )
+    s = out.points[:, 0] - 20.0
+    assert (out.points[s < 3.0 - 1e-9, 2] <= 0).all()  # in the air: no ink
+    assert np.allclose(out.points[s > 4.5 + 1e-9, 2], 2.0)  # the full press after the ramp
+    ramp = (s > 3.0) & (s < 4.5)
+    assert (np.diff(out.points[ramp, 2]) > 0).all()
+
+
+def test_after_the_deepest_press_the_point_rides_higher_and_a_light_flick_is_lost():
+    press = np.concatenate((np.full(101, 3.0), np.linspace(3.0, 0.2, 100)))  # then a flick
+    cfg = contact(touch_mm=0.0, ramp_mm=1.0, release_mm=0.5, scatter_mm=0.0, trail_mm=0.0)
+    (out,) = apply([line(press)], cfg, np.random.default_rng(0))
+    assert np.allclose(out.points[6:101, 2], press[6:101])  # after the ramp, to the deepest
+    assert np.allclose(out.points[-50:, 2], press[-50:] - 0.5)  # then 0.5 mm higher
+    lost = out.points[101:, 2] <= 0  # the flick's tail pressed under 0.5 mm: 0.3 of its 2.8
+    assert lost.sum() * 0.2 == pytest.approx(0.3 / 2.8 * 19.8, abs=0.3)
+
+
+def test_the_point_trails_the_motion_and_is_set_off_axis_once_a_stroke():
+    cfg = contact(touch_mm=0.0, release_mm=0.0, scatter_mm=0.0, trail_mm=1.2)
+    path = line(2.0)
+    (out,) = apply([path], cfg, np.random.default_rng(0))
+    assert np.allclose(out.points[:, 0], path.points[:, 0] - 1.2)  # behind, along +x
+    assert np.allclose(out.points[:, 1], path.points[:, 1])
+    scatter = contact(touch_mm=0.0, release_mm=0.0, scatter_mm=0.8, trail_mm=0.0)
+    outs = apply([line(2.0)] * 400, scatter, np.random.default_rng(1))
+    offsets = np.array([o.points[:, :2] - path.points[:, :2] for o in outs])
+    assert np.allclose(offsets, offsets[:, :1])  # one offset the whole stroke
+    assert offsets[:, 0].std() == pytest.approx(0.8, rel=0.1)
+    again = apply([line(2.0)] * 400, scatter, np.random.default_rng(2))
+    assert not np.allclose(again[0].points, outs[0].points)  # another execution, elsewhere
+
+
+def test_the_twin_starts_its_strokes_later():
+    """一 written with a 6 mm touch-down: its ink begins about 6 mm further right."""
+    cfg = app()
+    result = initial("一", cfg)
+    mm = cfg.canvas.size_mm / cfg.canvas.eval_pixels
+
+    def start_mm(world) -> float:
+        cols = np.flatnonzero((ink(write_twin(result, world, cfg)) > 0.5).numpy().any(axis=0))
+        return cols[0] * mm
+
+    late = start_mm(twin(contact={"touch_mm": 6.0, "ramp_mm": 0.5, **STILL}))
+    assert late - start_mm(TwinConfig()) == pytest.approx(6.0, abs=1.5)
+
+
+def test_the_points_set_is_the_random_part_of_the_gap():
+    """Three executions of 大: the offsets drawn anew at each one are the decomposition's
+    random part; without them the executions agree and the gap is systematic."""
+    cfg = app()
+    result = initial("大", cfg)
+    sim = simulated(result, cfg).numpy()
+
+    def parts(**settings):
+        world = twin(contact={"touch_mm": 3.0, **settings})
+        scans = [ink(write_twin(result, world, cfg, seed=s)).numpy() for s in range(3)]
+        raw, registered, _ = register_scans(scans, sim, cfg.canvas.size_mm)
+        return decompose(sim, raw, registered, [0, 1, 2])
+
+    set_off = parts(scatter_mm=0.8, press_scatter_mm=0.5)
+    fixed = parts(scatter_mm=0.0, press_scatter_mm=0.0)
+    assert fixed.random == pytest.approx(0.0, abs=1e-9) and fixed.systematic > 0.05
+    assert set_off.random > 0.05, set_off  # measured 0.19 of a gap of 0.56
+
+
+def test_a_bad_contact_setting_is_one_line():
+    with pytest.raises(TorchcalliError, match=r"twin\.contact\.ramp_mm"):
+        twin(contact={"ramp_mm": 0.0}).check()
