@@ -15,7 +15,14 @@ contact:
   # new at each execution: the random part of 思's scans (0.150 against their 0.147)
   scatter_mm: 0.8
   press_scatter_mm: 0.5
-  trail_mm: 1.0     # of the ~1.4 mm that repeats, along the stroke (bristles drag some more)
+  # the arm's lag and the bristles' drag already move the marks along the stroke: on 思,
+  # a further 1 mm of trail left the ends short (0.35 of their ink missing against the
+  # scans' 0.20), 1 mm of lead overshot them (0.57 extra against 0.21)
+  trail_mm: 0.0
+calibration:
+  # the sheet where the program believes it (realistic: 0.5 mm low): on 思 the strokes
+  # were then 0.85 of the simulated width (0.75 with realistic's; the scans 0.93)
+  height_mm: 0.0
 scan:
   shift_mm: [-1.7, 1.4]
   rotation_deg: 0.3
