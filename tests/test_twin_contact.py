@@ -104,3 +104,31 @@ def test_the_points_set_is_the_random_part_of_the_gap():
 def test_a_bad_contact_setting_is_one_line():
     with pytest.raises(TorchcalliError, match=r"twin\.contact\.ramp_mm"):
         twin(contact={"ramp_mm": 0.0}).check()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("char", ["思", "我"])
+def test_the_wang2020_twin_takes_apart_like_the_authors_scans(char):
+    """Three executions of the optimised character in ``twin=wang2020`` at 512 px: the
+    gap splits as the authors' scans' (docs/decomposition.md: random part 0.147 of both
+    characters' scans, ceiling IoU 0.71 and 0.69)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.config_store import ConfigStore
+
+    from tests.conftest import REPO
+    from torchcalli.chars import load_character
+    from torchcalli.optimize import optimize_loaded, setup
+    from torchcalli.twin import as_twin_config
+
+    ConfigStore.instance().store(name="wang2020_only", node={"defaults": [{"twin": "wang2020"}]})
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
+        world = as_twin_config(compose(config_name="wang2020_only").twin)
+    cfg = app(pixels=512)
+    result = optimize_loaded([load_character(char)], setup(cfg))[0]
+    sim = simulated(result, cfg).numpy()
+    scans = [ink(write_twin(result, world, cfg, seed=s)).numpy() for s in range(3)]
+    raw, registered, _ = register_scans(scans, sim, cfg.canvas.size_mm, character=char)
+    parts = decompose(sim, raw, registered, [0, 1, 2])
+    assert 0.10 < parts.random < 0.20, parts  # the docs' run: 0.149 (思), 0.122 (我)
+    assert 0.15 < parts.registration < 0.35, parts  # the page 2.2 mm off, 3 % small
+    assert 0.65 < parts.ceiling_iou < 0.80, parts  # the docs' run: 0.753, 0.772
