@@ -11,7 +11,6 @@ import torch
 from omegaconf import OmegaConf
 
 from tests.reference import rasterize_dense
-from torchcalli import render
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import DISC, TEARDROP, Footprint
@@ -26,6 +25,7 @@ from torchcalli.render import (
     render_footprint,
     splat_params,
 )
+from torchcalli.render import windows as render_windows
 
 F64 = torch.float64
 SHAPES = [DISC, TEARDROP]
@@ -120,7 +120,7 @@ def _padded_area(counts: list[int], ends: list[int]) -> int:
 
 
 def test_cheapest_runs_are_the_least_padded_area():
-    from torchcalli.render import _cheapest_runs
+    from torchcalli.render.windows import _cheapest_runs
 
     g = torch.Generator().manual_seed(11)
     for _ in range(200):
@@ -157,9 +157,9 @@ def test_windows_in_sizes_equal_one_window_size(shape, monkeypatch):
         _, jac_c, pixels = rasterize_jacobian(splats, tangents, k, canvas, cfg, compact=True)
         return rasterize(splats, canvas, cfg), ink_j, jac, jac_c, pixels
 
-    assert render._group_count(4 * 300) > 1
+    assert render_windows.group_count(4 * 300) > 1
     ink, ink_j, jac, jac_c, pixels_c = images()
-    monkeypatch.setattr(render, "SIZE_GROUPS", 1)
+    monkeypatch.setattr(render_windows, "SIZE_GROUPS", 1)
     one_ink, _, one_jac, _, one_pixels = images()
     for grouped in (ink, ink_j):
         torch.testing.assert_close(grouped, one_ink, atol=1e-12, rtol=0)
