@@ -23,7 +23,8 @@ from pathlib import Path
 from common import load_average, machine  # benchmarks/ is on sys.path as a script
 
 from torchcalli.chars import FETCHED_NAME, FULL_COUNT, cache_dir, embedded_characters
-from torchcalli.data.build import DatasetJobConfig, RayConfig, build, read_index
+from torchcalli.data.build import RayConfig, build, read_index
+from torchcalli.jobs import DatasetJobConfig
 from torchcalli.optimize import optimize_characters
 
 

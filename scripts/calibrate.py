@@ -12,32 +12,29 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
-from torchcalli.cli import prepare_argv, run_hydra, user_errors
+from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
 
 prepare_argv(("measurements", "out"))  # paths as typed
+quiet_hydra()  # this job writes only its brush config: no Hydra run folder, no log file
 
 import hydra
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
-from omegaconf.errors import MissingMandatoryValue
 
 from torchcalli.brush.calibration import fit_brush, load_measurements
-from torchcalli.config import register_configs
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_write_text
+from torchcalli.jobs import read_job, store_configs
 
-register_configs()
+store_configs()
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="calibrate")
 @user_errors
 def main(cfg: DictConfig) -> None:
-    try:
-        measurements = str(cfg.measurements)
-    except MissingMandatoryValue:
-        raise TorchcalliError("give the measurement table: measurements=FILE") from None
-    source = to_absolute_path(measurements)
-    out = to_absolute_path(str(cfg.out))
+    job = read_job("calibrate", cfg)
+    source = to_absolute_path(job.measurements)
+    out = to_absolute_path(job.out)
     calibration = fit_brush(load_measurements(source))
     # the same defaults list as conf/brush/dynamic.yaml: validated by the schema
     brush = "defaults:\n  - dynamic_schema\n\n" + OmegaConf.to_yaml(

@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
-from torchcalli.data.build import DatasetJobConfig
+from torchcalli.jobs import DatasetJobConfig
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 # the main job's keys that mean nothing here (the schema inherits them): refused, not ignored
@@ -39,22 +39,19 @@ quiet_hydra()  # this job writes only into out: no Hydra run folder, no log file
 
 import hydra
 from hydra.utils import to_absolute_path
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from torchcalli.config import register_configs
+from torchcalli.jobs import read_job, store_configs
 
-register_configs()
+store_configs()
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="dataset")
 @user_errors
 def main(cfg: DictConfig) -> None:
     from torchcalli.data.build import build
-    from torchcalli.errors import TorchcalliError
 
-    if OmegaConf.is_missing(cfg, "out"):
-        raise TorchcalliError("out is missing: python scripts/dataset.py out=DIR chars=embedded")
-    job: DatasetJobConfig = OmegaConf.to_object(cfg)
+    job = read_job("dataset", cfg)
     job.out = to_absolute_path(job.out)
     s = build(job)
     print(

@@ -50,49 +50,30 @@ error prints one line and exits 2, with nothing written.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
-from torchcalli.sim2real.diagnose import DiagnoseConfig
-
-
-@dataclass
-class DiagnoseJobConfig:
-    """``scripts/diagnose.py``: what to diagnose and how (``diagnose:``)."""
-
-    defaults: list[Any] = field(default_factory=lambda: ["_self_"])
-    run_dir: str | None = None
-    observed: Any = None  # a path, or a list of paths of one trajectory's scans
-    rescans: Any = None  # [[A, B], ...]: pairs of scans of one sheet
-    scans: str | None = None
-    fit: bool = True  # diagnose each scan of the scans= form, not only decompose
-    out_dir: str | None = None
-    char: str | None = None
-    simulated: str | None = None
-    effects: str | None = None  # an effects.yaml to apply unchanged (given_effects)
-    tensorboard: bool = True
-    diagnose: DiagnoseConfig = field(default_factory=DiagnoseConfig)
-
+from torchcalli.jobs import DiagnoseJobConfig
 
 KEYS = ("char", "run_dir", "observed", "rescans", "out_dir", "simulated", "scans", "effects")
 prepare_argv(KEYS, schema=DiagnoseJobConfig)  # char=思 and paths as typed
 quiet_hydra()  # this job writes only its own outputs: no Hydra run folder, no log file
 
 import hydra
-from hydra.core.config_store import ConfigStore
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_dir, check_output_dir
+from torchcalli.jobs import read_job, store_configs
+from torchcalli.sim2real.diagnose import DiagnoseConfig
 from torchcalli.sim2real.report import DIAGNOSIS
 
 #: The output kind of the second form's folder: a recovered run and its diagnosis.
 RECOVERED = "diagnose"
 
-ConfigStore.instance().store(name="diagnose_job", node=DiagnoseJobConfig)
+store_configs()
 
 
 def _path(value: str | None, key: str) -> Path:
@@ -105,16 +86,15 @@ def _listed(value: Any) -> Any:
     return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
 
 
-@hydra.main(version_base="1.3", config_path=None, config_name="diagnose_job")
+@hydra.main(version_base="1.3", config_path="../conf", config_name="diagnose")
 @user_errors
 def main(cfg: DictConfig) -> None:
-    settings = DiagnoseConfig(**OmegaConf.to_container(cfg.diagnose, resolve=True))
-    settings.check()
+    settings = read_job("diagnose", cfg).diagnose
     given = None
     if cfg.effects and not cfg.fit:
         raise TorchcalliError("effects=... needs fit=true: the given effects apply to each fit")
     if cfg.effects:
-        from torchcalli.sim2real.catalog import load_effects
+        from torchcalli.effects import load_effects
 
         given = load_effects(_path(cfg.effects, "effects"))
     if cfg.scans:
@@ -158,7 +138,7 @@ def single(cfg: DictConfig, settings: DiagnoseConfig, scan: Path, given: list | 
     from torchcalli.sim2real.decompose import decompose, register_scans
     from torchcalli.sim2real.report import write_diagnosis
     from torchcalli.sim2real.run import diagnose, simulated_ink
-    from torchcalli.sim2real.where import load_scan, resample
+    from torchcalli.sim2real.scan import load_scan, resample
 
     key = "out_dir" if cfg.out_dir else "the default out_dir"
     if cfg.run_dir:  # DIR/diagnosis, or out_dir: a diagnosis folder
@@ -285,7 +265,7 @@ def entries_multi(
                 write_diagnosis(folder / name, d, tensorboard=bool(cfg.tensorboard))
         write_decomposition(tmp, summary)
         if shared is not None:
-            from torchcalli.sim2real.catalog import save_effects
+            from torchcalli.effects import save_effects
 
             (tmp / "shared_effects.yaml").write_text(
                 save_effects(shared["values"]), encoding="utf-8"

@@ -41,9 +41,9 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from torchcalli.config import register_configs
+from torchcalli.jobs import store_configs
 
-register_configs()
+store_configs()
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")

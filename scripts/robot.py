@@ -25,26 +25,22 @@ import hydra
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
-from torchcalli.config import register_configs
-from torchcalli.errors import TorchcalliError
+from torchcalli.jobs import read_job, store_configs
 from torchcalli.pipeline import load_run
-from torchcalli.robot.config import as_robot_config
 from torchcalli.robot.export import format_summary, write_robot_outputs
 
-register_configs()
+store_configs()
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="robot_job")
 @user_errors
 def main(cfg: DictConfig) -> None:
-    if not cfg.run_dir:
-        raise TorchcalliError("run_dir is missing: python scripts/robot.py run_dir=DIR")
-    as_robot_config(cfg.robot).check()  # every setting before the run is read
-    run_dir = Path(to_absolute_path(str(cfg.run_dir)))
+    job = read_job("robot", cfg)  # every setting before the run is read
+    run_dir = Path(to_absolute_path(job.run_dir))
     result, _ = load_run(run_dir)
     # the schedule the strokes were optimised for: dips and writing speed
     summary = write_robot_outputs(
-        list(result.trajectory), cfg.robot, run_dir / "robot", result.schedule
+        list(result.trajectory), job.robot, run_dir / "robot", result.schedule
     )
     print(format_summary(summary, title=result.char))
 

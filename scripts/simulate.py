@@ -13,25 +13,26 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from torchcalli.cli import prepare_argv, run_hydra, user_errors
+from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
 
 prepare_argv(keys=(), conf_dir=Path(__file__).resolve().parents[1] / "conf")  # brush=foo refused
+quiet_hydra()  # this job writes only its PNG: no Hydra run folder, no log file
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import to_absolute_path
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from torchcalli.config import CanvasConfig, register_configs, resolve_device
+from torchcalli.config import resolve_device
 from torchcalli.errors import TorchcalliError
 from torchcalli.imaging import composite, ink_to_gray
 from torchcalli.io import atomic_write_bytes, load_trajectory
-from torchcalli.render import as_splat_config
-from torchcalli.schedule import Schedule, ScheduleConfig
+from torchcalli.jobs import read_job, store_configs
+from torchcalli.schedule import Schedule
 from torchcalli.simulate import as_brush, simulate
 
-register_configs()
+store_configs()
 
 
 def _png(ink: torch.Tensor) -> bytes:
@@ -47,35 +48,26 @@ def _png(ink: torch.Tensor) -> bytes:
 @hydra.main(version_base="1.3", config_path="../conf", config_name="simulate")
 @user_errors
 def main(cfg: DictConfig) -> None:
-    for key in ("trajectory", "out"):
-        if OmegaConf.is_missing(cfg, key):
-            raise TorchcalliError(
-                f"give {key}=FILE (python scripts/simulate.py trajectory=X out=Y)"
-            )
-    source = Path(to_absolute_path(str(cfg.trajectory)))
-    out = Path(to_absolute_path(str(cfg.out)))
+    job = read_job("simulate", cfg)  # every setting before the trajectory is read
+    source = Path(to_absolute_path(job.trajectory))
+    out = Path(to_absolute_path(job.out))
     if out.suffix.lower() != ".png":
         raise TorchcalliError(f"out must be a .png file, got {out.name}")
     if out.is_dir():
         raise TorchcalliError(f"out is a directory: {out}")
-    device = resolve_device(str(cfg.device))
-    canvas_cfg = CanvasConfig(**OmegaConf.to_container(cfg.canvas, resolve=True))
-    canvas_cfg.check()
-    canvas = canvas_cfg.canvas()
-    splat = as_splat_config(OmegaConf.to_container(cfg.splat, resolve=True))
-    brush = as_brush(cfg.brush)
-    schedule_cfg = ScheduleConfig(**OmegaConf.to_container(cfg.schedule, resolve=True))
-    schedule_cfg.check()  # every setting before the trajectory is read
+    device = resolve_device(job.device)
+    canvas = job.canvas.canvas()
+    brush = as_brush(job.brush)
     traj, schedule = load_trajectory(source)
     traj = traj.to(device) if isinstance(traj, torch.Tensor) else [t.to(device) for t in traj]
     overridden = any(
         o.lstrip("+~").startswith("schedule") for o in HydraConfig.get().overrides.task
     )
     if schedule is None or overridden:
-        schedule = Schedule.build(len(traj), schedule_cfg)
+        schedule = Schedule.build(len(traj), job.schedule)
     schedule.check_strokes(len(traj))
     with torch.no_grad():
-        ink = simulate(traj, brush, canvas, splat=splat, schedule=schedule)
+        ink = simulate(traj, brush, canvas, splat=job.splat, schedule=schedule)
         character = composite(ink)
     data = _png(character)
     try:

@@ -21,32 +21,18 @@ as JSON.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
-from torchcalli.sim2real.validate import ValidateConfig
-
-
-@dataclass
-class ValidateJobConfig:
-    defaults: list[Any] = field(default_factory=lambda: ["_self_"])
-    validate: ValidateConfig = field(default_factory=ValidateConfig)
-    trials: int | None = None  # shorthands for validate.trials, .seed, .source
-    seed: int | None = None
-    source: str | None = None
-    out: str | None = None
-
+from torchcalli.jobs import ValidateJobConfig, read_job, store_configs
 
 prepare_argv(("out", "validate.chars"), schema=ValidateJobConfig)
 quiet_hydra()  # this job writes only its own outputs: no Hydra run folder, no log file
 
 import hydra
-from hydra.core.config_store import ConfigStore
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-ConfigStore.instance().store(name="validate_job", node=ValidateJobConfig)
+store_configs()
 
 
 def _row(r: dict) -> str:
@@ -87,7 +73,7 @@ def _tables(rows: list[dict], source: str) -> dict:
     return s
 
 
-@hydra.main(version_base="1.3", config_path=None, config_name="validate_job")
+@hydra.main(version_base="1.3", config_path="../conf", config_name="validate")
 @user_errors
 def main(cfg: DictConfig) -> None:
     import json
@@ -98,12 +84,8 @@ def main(cfg: DictConfig) -> None:
     from torchcalli.io import atomic_write_text
     from torchcalli.sim2real.validate import pool_of, trial
 
-    data = OmegaConf.to_object(cfg)
-    vcfg: ValidateConfig = data.validate
-    for key in ("trials", "seed", "source"):
-        if getattr(data, key) is not None:
-            setattr(vcfg, key, getattr(data, key))
-    vcfg.check()
+    data = read_job("validate", cfg)
+    vcfg = data.validate
     torch.set_num_threads(1)
     pool = pool_of(vcfg)
     sources = ["twin", "families"] if vcfg.source == "both" else [vcfg.source]

@@ -15,38 +15,23 @@ A user error prints one line and exits 2, with nothing written.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
-from torchcalli.twin import TwinConfig
-
-
-@dataclass
-class TwinJobConfig:
-    """``scripts/write_twin.py``: a run directory, a world (``twin`` group), a seed."""
-
-    defaults: list[Any] = field(default_factory=lambda: ["_self_", {"twin": "ideal"}])
-    run_dir: str | None = None
-    seed: int = 0
-    twin: TwinConfig = field(default_factory=TwinConfig)
-
+from torchcalli.jobs import TwinJobConfig
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 prepare_argv(("run_dir",), conf_dir=CONF, schema=TwinJobConfig)
 quiet_hydra()  # this job writes only its own outputs: no Hydra run folder, no log file
 
 import hydra
-from hydra.core.config_store import ConfigStore
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
-from torchcalli.config import register_configs
 from torchcalli.errors import TorchcalliError
+from torchcalli.jobs import read_job, store_configs
 
-register_configs()
-ConfigStore.instance().store(name="twin_job", node=TwinJobConfig)
+store_configs()
 
 #: The output kind of ``DIR/twin/<preset>/`` (its marker).
 TWIN = "twin"
@@ -68,20 +53,18 @@ def write_outputs(out: Path, scan) -> None:
     (out / "truth.json").write_text(json.dumps(truth, indent=1, ensure_ascii=False), "utf-8")
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="twin_job")
+@hydra.main(version_base="1.3", config_path="../conf", config_name="write_twin")
 @user_errors
 def main(cfg: DictConfig) -> None:
     from torchcalli.io import atomic_dir, check_name, check_output_dir
     from torchcalli.pipeline import load_run
     from torchcalli.robot.export import load_joint_trajectory
     from torchcalli.robot.urdf import load_robot
-    from torchcalli.twin import as_twin_config, write_twin
+    from torchcalli.twin import write_twin
 
-    if not cfg.run_dir:
-        raise TorchcalliError("run_dir is missing: python scripts/write_twin.py run_dir=DIR")
-    run_dir = Path(to_absolute_path(str(cfg.run_dir)))
-    twin = as_twin_config(cfg.twin)
-    twin.check()  # before the run is read; the scan's shift again against its box
+    job = read_job("write_twin", cfg)  # before the run is read; the scan's shift again later
+    run_dir = Path(to_absolute_path(job.run_dir))
+    twin = job.twin
     out = run_dir / "twin" / check_name(twin.name, "twin.name")
     check_output_dir(out, TWIN, "the twin's output folder")
     result, app = load_run(run_dir)
@@ -90,14 +73,14 @@ def main(cfg: DictConfig) -> None:
     if program.is_file():  # the run's own robot program
         model = load_robot(app.robot)
         plan = (model, load_joint_trajectory(program, model.joint_names))
-    scan = write_twin(result, twin, app, plan, seed=int(cfg.seed))
+    scan = write_twin(result, twin, app, plan, seed=job.seed)
     try:
         atomic_dir(out, lambda tmp: write_outputs(tmp, scan), TWIN)
     except OSError as exc:
         raise TorchcalliError(f"cannot write {out}: {exc.strerror or exc}") from None
     on = ", ".join(twin.enabled) or "none"
     times = ", ".join(f"{k} {v:.1f} s" for k, v in scan.timings.items())
-    print(f"{result.char}: twin '{twin.name}' (effects: {on}), seed {cfg.seed}: {times}")
+    print(f"{result.char}: twin '{twin.name}' (effects: {on}), seed {job.seed}: {times}")
     print(f"outputs: {out}")
 
 

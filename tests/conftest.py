@@ -27,10 +27,10 @@ _RAY_TOKEN = Path(os.environ["XDG_CACHE_HOME"]) / "ray_auth_token"
 _RAY_TOKEN.write_text(secrets.token_hex(32))
 os.environ["RAY_AUTH_TOKEN_PATH"] = str(_RAY_TOKEN)
 
-from torchcalli.config import register_configs  # noqa: E402
+from torchcalli.jobs import store_configs  # noqa: E402
 
 # conf/ refers to the dataclass schemas (e.g. brush/dynamic_schema) in ConfigStore
-register_configs()
+store_configs()
 
 #: The authors' measurements and scans, beside the checkout (never copied into it).
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "wang2020"

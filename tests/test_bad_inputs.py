@@ -117,7 +117,7 @@ def test_12_plain_pickle_is_refused_without_torch_warning(tmp_path):
 
 
 def test_12_damaged_png_scan_prints_nothing_but_the_error(tmp_path, capfd):
-    from torchcalli.sim2real.where import load_scan
+    from torchcalli.sim2real.scan import load_scan
 
     page = np.full((256, 256), 255, np.uint8)
     page[100:150, 30:220] = 0
@@ -256,7 +256,7 @@ def _scan(path, gray: np.ndarray):
 
 
 def test_17_a_scan_far_from_square_is_refused(tmp_path):
-    from torchcalli.sim2real.where import load_scan
+    from torchcalli.sim2real.scan import load_scan
 
     page = np.full((100, 2000), 255, np.uint8)
     page[40:60, 100:1900] = 0
@@ -269,7 +269,7 @@ def test_17_a_scan_far_from_square_is_refused(tmp_path):
 
 
 def test_17_a_grey_sheet_reads_as_ink_0(tmp_path):
-    from torchcalli.sim2real.where import load_scan
+    from torchcalli.sim2real.scan import load_scan
 
     with pytest.raises(TorchcalliError, match="is blank"):  # grey paper, nothing written
         load_scan(_scan(tmp_path / "grey.png", np.full((64, 64), 121)))

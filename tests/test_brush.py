@@ -511,14 +511,15 @@ def test_cuda_matches_cpu():
 
 
 def test_a_new_brush_is_one_registration(monkeypatch):
-    """A third brush: its config, its class and register_brush; nothing else changes."""
+    """A third brush: its config, its class and add_brush; nothing else changes."""
     from dataclasses import dataclass
 
     from hydra.core.config_store import ConfigStore
 
     import torchcalli as tc
-    from torchcalli.brush import BRUSHES, register_brush
-    from torchcalli.config import register_configs, to_app_config
+    from torchcalli.brush import BRUSHES, add_brush
+    from torchcalli.config import to_app_config
+    from torchcalli.jobs import store_configs
 
     @dataclass
     class FatConfig:
@@ -537,10 +538,10 @@ def test_a_new_brush_is_one_registration(monkeypatch):
             super().__init__(SimpleBrushConfig(radius_slope=0.0, radius_intercept=config.radius_mm))
 
     monkeypatch.setitem(BRUSHES, "fat", BRUSHES.get("fat"))  # undone after the test
-    register_brush("fat", FatConfig, FatBrush)
+    add_brush("fat", FatConfig, FatBrush)
     assert isinstance(build_brush({"kind": "fat", "radius_mm": 2.0}), FatBrush)
     assert isinstance(to_app_config({"brush": {"kind": "fat"}}).brush, FatConfig)
-    register_configs()
+    store_configs()
     assert ConfigStore.instance().repo["brush"]["fat_schema.yaml"].node.radius_mm == 3.0
     t = torch.linspace(0, 1, 20, dtype=torch.float64)
     stroke = torch.stack((30 + 40 * t, 60 + 0 * t, 2 + 0 * t), 1)

@@ -80,6 +80,6 @@ def test_imaging_is_below_everything():
     assert imaging.__all__ == ["composite", "gray_to_ink", "ink_to_gray", "overlay"]
 
 
-@pytest.mark.parametrize("module", ["where", "report"])
+@pytest.mark.parametrize("module", ["scan", "registration", "gap", "charts", "report"])
 def test_the_diagnosis_takes_its_images_from_imaging(module):
     assert "torchcalli.pipeline" not in _imports(REPO / "torchcalli" / "sim2real" / f"{module}.py")

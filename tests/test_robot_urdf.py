@@ -15,8 +15,8 @@ from omegaconf import OmegaConf
 from scipy.spatial.transform import Rotation
 
 from tests.conftest import REPO
-from torchcalli.config import register_configs
 from torchcalli.errors import TorchcalliError
+from torchcalli.jobs import store_configs
 from torchcalli.robot.config import PANDA_VELOCITY_LIMIT_RAD_S, RobotConfig, as_robot_config
 from torchcalli.robot.urdf import default_urdf, load_robot, rpy_to_matrix
 
@@ -210,7 +210,7 @@ def test_bad_links_and_home_are_user_errors():
 
 
 def test_panda_yaml_matches_the_schema_defaults():
-    register_configs()
+    store_configs()
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         composed = compose(config_name="config", overrides=["robot=panda"])
     assert OmegaConf.load(REPO / "conf" / "robot" / "panda.yaml").defaults == ["panda_schema"]

@@ -23,16 +23,11 @@ from omegaconf import OmegaConf
 from tests.conftest import REPO
 from torchcalli.brush import DynamicBrushConfig, SimpleBrushConfig
 from torchcalli.brush.calibration import fit_brush
-from torchcalli.config import (
-    AppConfig,
-    CanvasConfig,
-    RobotJobConfig,
-    SimulateConfig,
-)
-from torchcalli.data.build import DatasetJobConfig
+from torchcalli.config import AppConfig, CanvasConfig
+from torchcalli.effects import load_effects
 from torchcalli.errors import TorchcalliError
+from torchcalli.jobs import DatasetJobConfig, RobotJobConfig, SimulateConfig
 from torchcalli.optimize import setup
-from torchcalli.sim2real.catalog import load_effects
 from torchcalli.sim2real.diagnose import DiagnoseConfig
 from torchcalli.sim2real.validate import ValidateConfig
 from torchcalli.twin import TwinConfig

@@ -1,4 +1,4 @@
-"""torchcalli.sim2real.catalog: the candidate effects, the batched model and effects.yaml."""
+"""torchcalli.effects: the candidate effects, the batched model and effects.yaml."""
 
 from __future__ import annotations
 
@@ -13,12 +13,7 @@ from torch.autograd import gradcheck
 from tests.conftest import synthetic_strokes
 from torchcalli.brush import DynamicBrushConfig, build_brush
 from torchcalli.canvas import Canvas
-from torchcalli.errors import TorchcalliError
-from torchcalli.footprint import Footprint
-from torchcalli.render import render_footprint
-from torchcalli.schedule import Schedule
-from torchcalli.sim2real import where
-from torchcalli.sim2real.catalog import (
+from torchcalli.effects import (
     CATALOG,
     EffectBrush,
     Written,
@@ -27,11 +22,16 @@ from torchcalli.sim2real.catalog import (
     load_effects,
     save_effects,
 )
-from torchcalli.sim2real.catalog import ink_depletion as ink_depletion_module
-from torchcalli.sim2real.catalog import mark_shift as mark_shift_module
-from torchcalli.sim2real.catalog import touch_down as touch_down_module
-from torchcalli.sim2real.catalog import tracking_lag as tracking_lag_module
+from torchcalli.effects import ink_depletion as ink_depletion_module
+from torchcalli.effects import mark_shift as mark_shift_module
+from torchcalli.effects import touch_down as touch_down_module
+from torchcalli.effects import tracking_lag as tracking_lag_module
+from torchcalli.errors import TorchcalliError
+from torchcalli.footprint import Footprint
+from torchcalli.render import render_footprint
+from torchcalli.schedule import Schedule
 from torchcalli.sim2real.model import Layout, Scene, render
+from torchcalli.sim2real.registration import similarity_matrix
 from torchcalli.simulate import render_jacobian, render_points, simulate
 from torchcalli.traj import OrderBatch
 from torchcalli.twin.scan import warp_page
@@ -577,7 +577,7 @@ def test_registration_matches_the_scanner(shift, rotation, scale):
         {"shift_x_mm": shift[0], "shift_y_mm": shift[1], "rotation_deg": rotation, "scale": scale},
     )
     out = get("registration").image(blob[None], theta, size / pixels)[0].numpy()
-    matrix = where.similarity_matrix(shift, rotation, scale, size, pixels)
+    matrix = similarity_matrix(shift, rotation, scale, size, pixels)
     ref = cv2.warpAffine(blob.numpy(), matrix, (pixels, pixels), flags=cv2.INTER_LINEAR)
     scanner = warp_page(blob.numpy(), size, shift, rotation, scale, fill=0.0)
     np.testing.assert_allclose(scanner, ref, atol=1e-12)  # the twin's scanner: same convention

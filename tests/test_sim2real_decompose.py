@@ -14,7 +14,8 @@ import pytest
 
 from tests.conftest import REPO
 from tests.test_output_locations import tree
-from torchcalli.sim2real import decompose, where
+from torchcalli.sim2real import decompose
+from torchcalli.sim2real.scan import load_scan, resample
 
 P, SIZE_MM = 128, 120.0
 #: Strokes of the synthetic character: (x0, y0, x1, y1) px, 8 px wide; a frame and three inside.
@@ -211,11 +212,9 @@ def test_the_shorthand_takes_a_list_of_scans(folder, tmp_path):
 
 
 def test_the_authors_scans_of_si_add_up(realdata):
-    sim = where.resample(
-        where.load_scan(realdata / "si_simulation" / "simu_opt_dynamicBrush.png"), 512
-    )
+    sim = resample(load_scan(realdata / "si_simulation" / "simu_opt_dynamicBrush.png"), 512)
     names = ["Si-opt-dynamic1", "Si-opt-dynamic2", "Si-opt-dynamic3"]
-    scans = [where.load_scan(realdata / "scans" / f"{n}.png") for n in names]
+    scans = [load_scan(realdata / "scans" / f"{n}.png") for n in names]
     raw, registered, _ = decompose.register_scans(scans, sim, SIZE_MM, character="思")
     got = decompose.decompose(sim, raw[:2], registered[:2], [0, 1], registered[[0, 2]][None])
     d = got.to_dict()

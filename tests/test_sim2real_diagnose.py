@@ -16,10 +16,10 @@ from tests.conftest import REPO, twin, unsolved_run
 from torchcalli.canvas import Canvas
 from torchcalli.chars import load_character
 from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
+from torchcalli.effects import CATALOG, get, save_effects
 from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
 from torchcalli.optimize import initial_result, optimize_loaded, setup
-from torchcalli.sim2real.catalog import CATALOG, get, save_effects
 from torchcalli.sim2real.diagnose import DiagnoseConfig
 from torchcalli.sim2real.model import Layout, Scene, render
 from torchcalli.sim2real.run import diagnose, given_gap, observed_ink

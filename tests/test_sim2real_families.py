@@ -84,7 +84,7 @@ def test_families_import_neither_the_twin_nor_the_catalog():
     code = (
         "import sys, torchcalli.sim2real.families\n"
         "bad = [m for m in sys.modules if m.startswith(('torchcalli.twin', "
-        "'torchcalli.sim2real.catalog'))]\n"
+        "'torchcalli.effects'))]\n"
         "print(','.join(bad))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)

@@ -349,5 +349,5 @@ def test_script_needs_trajectory_and_out(tmp_path, monkeypatch, capsys):
     code, err = run_in_process(tmp_path, monkeypatch, capsys, "trajectory=char.json")
     assert (
         code == 2
-        and err.strip() == "error: give out=FILE (python scripts/simulate.py trajectory=X out=Y)"
+        and err.strip() == "error: out is missing: python scripts/simulate.py trajectory=X out=Y"
     )

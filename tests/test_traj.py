@@ -22,7 +22,7 @@ from torchcalli.traj import (
     nodes_from_median,
     piece_columns,
     piece_matrix,
-    sample_times,
+    sample_taus,
 )
 
 
@@ -50,10 +50,10 @@ def test_barycentric_weights_golden():
 
 
 def test_sample_times():
-    tau = sample_times(5)
+    tau = sample_taus(5)
     assert tau.tolist() == [0.0, 0.25, 0.5, 0.75, 1.0]
     with pytest.raises(TorchcalliError, match="m must be >= 2"):
-        sample_times(1)
+        sample_taus(1)
 
 
 @pytest.mark.parametrize("n", range(MIN_ORDER, MAX_ORDER + 1))
@@ -62,7 +62,7 @@ def test_interpolation_matches_numpy_chebyshev(n, m):
     rng = np.random.default_rng(n * 100 + m)
     values = rng.normal(size=n + 1)
     t_nodes = cgl_nodes(n).numpy()
-    t = 1.0 - 2.0 * sample_times(m).numpy()
+    t = 1.0 - 2.0 * sample_taus(m).numpy()
     coeffs = chebyshev.chebfit(t_nodes, values, n)  # degree-N interpolant of the node values
     expected = chebyshev.chebval(t, coeffs)
     mat = interpolation_matrix(n, m)
@@ -84,7 +84,7 @@ def test_interpolation_exact_at_nodes(n):
     # sampled exactly at the nodes themselves, the interpolant returns the node values
     values = torch.randn(n + 1, dtype=torch.float64)
     t_nodes = cgl_nodes(n)
-    t = 1.0 - 2.0 * sample_times(m)
+    t = 1.0 - 2.0 * sample_taus(m)
     for k in range(n + 1):
         hits = torch.nonzero(t == t_nodes[k]).flatten()
         for j in hits.tolist():

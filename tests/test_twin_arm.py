@@ -188,7 +188,7 @@ def test_catalog_tracking_lag_predicts_the_simulated_arm(speed, lagging):
     """The diagnosis' model of the arm, at the nominal servo and the controller's
     feed-forward, puts the tip where the simulated arm does: the linear joint servo at
     the box centre leaves a few percent of the tip's miss."""
-    from torchcalli.sim2real.catalog import Written, get
+    from torchcalli.effects import Written, get
 
     commanded, achieved, _, _ = _written("L", speed, lagging)
     stroke = torch.from_numpy(commanded)[None]

@@ -10,7 +10,7 @@ from omegaconf import OmegaConf
 
 from torchcalli.errors import TorchcalliError
 from torchcalli.twin import paper
-from torchcalli.twin.paper import PaperConfig, apply, grain_texture, spread_mm
+from torchcalli.twin.paper import SheetConfig, apply, grain_texture, spread_mm
 from torchcalli.twin.raster import Raster
 
 # 30 mm on 256 fine px: 0.117 mm/px, the default twin's fine pitch (120 mm, 512 x 2)
@@ -29,8 +29,8 @@ def dwell_of(ink: np.ndarray, t: float) -> np.ndarray:
     return np.where(ink > 0, t, 0.0)
 
 
-def no_grain(**kw) -> PaperConfig:
-    return PaperConfig(enabled=True, grain_strength=0.0, **kw)
+def no_grain(**kw) -> SheetConfig:
+    return SheetConfig(enabled=True, grain_strength=0.0, **kw)
 
 
 def profile_var_mm2(p: np.ndarray) -> float:
@@ -48,7 +48,7 @@ def edge_gradient(p: np.ndarray) -> float:
 def test_disabled_is_identity():
     ink = bar()
     rng = np.random.default_rng(0)
-    out = apply(ink, dwell_of(ink, 0.2), RASTER, PaperConfig(), rng)
+    out = apply(ink, dwell_of(ink, 0.2), RASTER, SheetConfig(), rng)
     assert out is ink
     np.testing.assert_array_equal(out, bar())
     assert rng.random() == np.random.default_rng(0).random()  # nothing drawn
@@ -101,9 +101,9 @@ def test_added_variance_is_washburn(t, carried):
 
 def test_default_bleed_is_a_few_tenths_of_a_mm_at_20_mm_s():
     # a ~4 mm footprint at 20 mm/s keeps the brush 0.2 s over each point
-    sigma = float(spread_mm(np.array(4.0 / 20.0), PaperConfig()))
+    sigma = float(spread_mm(np.array(4.0 / 20.0), SheetConfig()))
     assert 0.1 < sigma < 0.5
-    assert float(spread_mm(np.array(1e6), PaperConfig())) == PaperConfig().max_spread_mm
+    assert float(spread_mm(np.array(1e6), SheetConfig())) == SheetConfig().max_spread_mm
 
 
 def test_ink_is_conserved():
@@ -113,7 +113,7 @@ def test_ink_is_conserved():
     dwell[60:80] *= 4.0
     out = apply(ink, dwell, RASTER, no_grain(), np.random.default_rng(0))
     assert out.sum() == pytest.approx(ink.sum(), rel=1e-9)
-    grained = apply(ink, dwell, RASTER, PaperConfig(enabled=True), np.random.default_rng(0))
+    grained = apply(ink, dwell, RASTER, SheetConfig(enabled=True), np.random.default_rng(0))
     assert grained.sum() == pytest.approx(ink.sum(), rel=0.05)
 
 
@@ -133,7 +133,7 @@ def test_mixed_spreads_are_per_pixel():
 def test_grain_changes_the_texture_reproducibly():
     ink = bar(level=0.5)
     dwell = dwell_of(ink, 0.2)
-    cfg = PaperConfig(enabled=True)
+    cfg = SheetConfig(enabled=True)
     plain = apply(ink, dwell, RASTER, no_grain(), np.random.default_rng(0))
     a = apply(ink, dwell, RASTER, cfg, np.random.default_rng(7))
     b = apply(ink, dwell, RASTER, cfg, np.random.default_rng(7))
@@ -151,7 +151,7 @@ def test_grain_changes_the_texture_reproducibly():
 
 
 def test_grain_texture_is_fibrous():
-    cfg = PaperConfig(enabled=True)
+    cfg = SheetConfig(enabled=True)
     tex = grain_texture(RASTER, cfg, np.random.default_rng(0))
     assert tex.shape == RASTER.shape
     assert abs(tex.mean()) < 1e-9 and tex.std() == pytest.approx(1.0)
@@ -160,23 +160,23 @@ def test_grain_texture_is_fibrous():
         return float(np.mean(t[:, :-lag_px] * t[:, lag_px:]))
 
     lag = round(0.5 / RASTER.mm_per_px)  # 0.5 mm
-    short = grain_texture(RASTER, PaperConfig(fibre_length_mm=0.3), np.random.default_rng(0))
-    long = grain_texture(RASTER, PaperConfig(fibre_length_mm=3.0), np.random.default_rng(0))
+    short = grain_texture(RASTER, SheetConfig(fibre_length_mm=0.3), np.random.default_rng(0))
+    long = grain_texture(RASTER, SheetConfig(fibre_length_mm=3.0), np.random.default_rng(0))
     assert corr(long, lag) > corr(short, lag) + 0.1  # longer fibres, longer streaks
 
 
 def test_saturated_ink_stays_in_range():
     ink = bar(level=1.0)
     out = apply(
-        ink, dwell_of(ink, 5.0), RASTER, PaperConfig(enabled=True), np.random.default_rng(0)
+        ink, dwell_of(ink, 5.0), RASTER, SheetConfig(enabled=True), np.random.default_rng(0)
     )
     assert out.min() >= 0 and out.max() <= 1
 
 
 def test_structured_config():
-    cfg = OmegaConf.to_object(OmegaConf.structured(PaperConfig))
-    assert cfg == PaperConfig()
-    assert all(f.type in ("bool", "float", "int") for f in dataclasses.fields(PaperConfig))
+    cfg = OmegaConf.to_object(OmegaConf.structured(SheetConfig))
+    assert cfg == SheetConfig()
+    assert all(f.type in ("bool", "float", "int") for f in dataclasses.fields(SheetConfig))
 
 
 @pytest.mark.parametrize(
@@ -196,7 +196,7 @@ def test_structured_config():
 )
 def test_bad_settings(field, value):
     ink = bar()
-    cfg = dataclasses.replace(PaperConfig(enabled=True), **{field: value})
+    cfg = dataclasses.replace(SheetConfig(enabled=True), **{field: value})
     with pytest.raises(TorchcalliError, match=rf"^twin\.paper\.{field} = .* use ") as exc:
         apply(ink, dwell_of(ink, 0.2), RASTER, cfg, None)
     assert "\n" not in str(exc.value)
@@ -205,7 +205,7 @@ def test_bad_settings(field, value):
 def test_bad_images():
     ink = bar()
     with pytest.raises(TorchcalliError, match="twin.paper: dwell has shape"):
-        apply(ink, np.zeros((10, 10)), RASTER, PaperConfig(enabled=True), None)
+        apply(ink, np.zeros((10, 10)), RASTER, SheetConfig(enabled=True), None)
     with pytest.raises(TorchcalliError, match="twin.paper: texture has shape"):
-        apply(ink, ink, RASTER, PaperConfig(enabled=True), None, texture=np.zeros(3))
-    paper.validate(PaperConfig())
+        apply(ink, ink, RASTER, SheetConfig(enabled=True), None, texture=np.zeros(3))
+    paper.validate(SheetConfig())

@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from torchcalli.errors import TorchcalliError
+from torchcalli.errors import TorchcalliError, first_line
 
-__all__ = ["Range", "check_enabled", "check_ranges", "is_number"]
+__all__ = ["Range", "as_config", "check_enabled", "check_ranges", "is_number"]
 
 #: (lower, upper, lower included, upper included[, unit]); a bound may be a function
 #: of the config (a range that depends on another setting).
@@ -96,3 +96,30 @@ def _show(v: object) -> str:
     if isinstance(v, Sequence | np.ndarray) and not isinstance(v, str | bytes):
         return repr(list(v))
     return repr(v)
+
+
+def as_config(cls: type, cfg: Any, what: str, fill: Any = None) -> Any:
+    """A ``cls`` dataclass from None (its defaults), itself, a dict or a Hydra node.
+
+    Missing keys take their defaults; an unknown key or a wrong type is one
+    :class:`TorchcalliError`, ``bad <what>: ...``. ``fill(merged)``, when given, sets
+    what a mapping may leave out before the dataclass is built (a config group).
+    """
+    if cfg is None:
+        return cls()
+    if isinstance(cfg, cls):
+        return cfg
+    from omegaconf import DictConfig, OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    if not isinstance(cfg, (dict, DictConfig)):
+        raise TorchcalliError(
+            f"{what} must be a {cls.__name__}, a dict or a DictConfig, got {type(cfg).__name__}"
+        )
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(cls), cfg)
+        if fill is not None:
+            fill(merged)
+        return OmegaConf.to_object(merged)
+    except OmegaConfBaseException as exc:
+        raise TorchcalliError(f"bad {what}: {first_line(exc)}") from None

@@ -221,10 +221,9 @@ def run_hydra(main: Callable[[], object]) -> None:
     raises them (``HYDRA_FULL_ERROR``) and each becomes one line. Other exceptions
     are not user errors and keep their traceback.
 
-    The objects alive by now, most of them the ~200k of the imported modules
-    (torch's), are frozen out of the garbage collector (:func:`gc.freeze`): its
-    full collections during the job and the one at exit no longer walk them,
-    which saved about 1 s of ``optimize.py char=思`` on a 2-core CPU.
+    The objects alive by now, most of them the imported modules' (torch's), are
+    frozen out of the garbage collector (:func:`gc.freeze`), so that its full
+    collections during the job and at exit no longer walk them.
     """
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException

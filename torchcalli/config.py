@@ -1,8 +1,8 @@
-"""Dataclass schemas of the Hydra configuration, registered in Hydra's ConfigStore.
+"""The main job's settings: :class:`AppConfig` and the parts every solve shares.
 
-``conf/config.yaml`` and the groups under ``conf/`` are validated against these
-schemas when Hydra composes them, so a mistyped key or a wrong type fails at once.
-The same dataclasses, with their defaults, configure the Python API without Hydra.
+``conf/config.yaml`` is validated against :class:`AppConfig` when Hydra composes it
+(the schemas of every job are in :mod:`torchcalli.jobs`); the same dataclasses, with
+their defaults, configure the Python API without Hydra.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from typing import Any
 import torch
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from torchcalli.brush import BRUSHES, DynamicBrushConfig, SimpleBrushConfig, brush_config
+from torchcalli.brush import DynamicBrushConfig, SimpleBrushConfig, brush_config
 from torchcalli.canvas import Canvas
-from torchcalli.checks import check_ranges
-from torchcalli.errors import TorchcalliError, first_line
+from torchcalli.checks import as_config, check_ranges
+from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
 from torchcalli.render import SplatConfig
 from torchcalli.robot.config import RobotConfig
@@ -31,17 +31,13 @@ __all__ = [
     "AppConfig",
     "SimpleBrushConfig",
     "DynamicBrushConfig",
-    "SimulateConfig",
-    "CalibrateConfig",
-    "RobotJobConfig",
     "to_app_config",
     "resolve_device",
-    "register_configs",
 ]
 
 
 #: LM settings of the main job: float32 pixel costs settle well before LMConfig's
-#: generic 1e-8 tolerances, and 40 iterations keep optimize.py char=思 near 20 s.
+#: generic 1e-8 tolerances (docs/bench_optimize.md has the time they give).
 CHARACTER_SOLVER = {"max_iters": 40, "cost_tol": 1e-4, "step_tol": 1e-4}
 #: optimize.dtype: the solve's floating point type.
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -224,71 +220,14 @@ class AppConfig:
         self.robot.check()  # sim2real.effects: read and checked by optimize.setup
 
 
-@dataclass
-class SimulateConfig:
-    """``scripts/simulate.py`` (``conf/simulate.yaml``): a trajectory file drawn into a PNG.
-
-    Relative paths are taken from the directory the command runs in.
-    """
-
-    # JSON {"strokes": [[[x, y, z], ...], ...]} (mm) or .pt: (S, M, 3) or a list of (M_s, 3)
-    trajectory: str = MISSING
-    out: str = MISSING  # PNG written: white paper, dark ink, all strokes composited
-    device: str = "cpu"  # cpu, cuda, cuda:N or auto
-    # the file's schedule wins (a run's trajectory.json or result.pt has one) unless
-    # schedule.* is given on the command line
-    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
-    canvas: CanvasConfig = field(default_factory=CanvasConfig)  # canvas.pixels=512 to evaluate
-    splat: SplatConfig = field(default_factory=SplatConfig)
-    brush: Any = MISSING  # the brush group: brush=dynamic or brush=simple
-
-    def check(self) -> None:
-        """Every numeric setting, before the trajectory is read."""
-        self.schedule.check()
-        self.canvas.check()
-        self.splat.check()
-        brush_config(self.brush).check()
-
-
-@dataclass
-class CalibrateConfig:
-    """``scripts/calibrate.py`` (``conf/calibrate.yaml``): a brush fitted to measured marks.
-
-    Relative paths are taken from the directory the command runs in.
-    """
-
-    measurements: str = MISSING  # table: z (m), width, drag, offset (mm); '#' lines skipped
-    out: str = "conf/brush/calibrated.yaml"  # brush config written for brush=calibrated
-
-
-@dataclass
-class RobotJobConfig:
-    """``scripts/robot.py`` (``conf/robot_job.yaml``): a run directory and the workcell."""
-
-    run_dir: str | None = None  # the run directory of scripts/optimize.py
-    robot: RobotConfig = field(default_factory=RobotConfig)  # the robot group
-
-    def check(self) -> None:
-        self.robot.check()
-
-
 def to_app_config(cfg: Any = None) -> AppConfig:
     """An :class:`AppConfig` from None (defaults), itself, a dict or a Hydra config."""
-    if cfg is None:
-        return AppConfig()
-    if isinstance(cfg, AppConfig):
-        return cfg
-    if isinstance(cfg, (dict, DictConfig)):
-        try:
-            merged = OmegaConf.merge(OmegaConf.structured(AppConfig), cfg)
-            if OmegaConf.is_missing(merged, "brush"):  # a group on the command line only
-                merged.brush = OmegaConf.structured(DynamicBrushConfig)
-            return OmegaConf.to_object(merged)
-        except TorchcalliError:
-            raise
-        except Exception as exc:  # omegaconf's ValidationError / ConfigKeyError
-            raise TorchcalliError(f"bad config: {first_line(exc)}") from None
-    raise TorchcalliError(f"cfg must be an AppConfig, a dict or a DictConfig, got {type(cfg)}")
+    return as_config(AppConfig, cfg, "config", fill=_default_brush)
+
+
+def _default_brush(merged: DictConfig) -> None:
+    if OmegaConf.is_missing(merged, "brush"):  # a group given on the command line only
+        merged.brush = OmegaConf.structured(DynamicBrushConfig)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -312,27 +251,3 @@ def resolve_device(name: str) -> torch.device:
     elif device.type != "cpu":
         raise TorchcalliError(f"unsupported device {name!r}: use auto, cpu or cuda")
     return device
-
-
-def register_configs() -> None:
-    """Store the schemas in Hydra's ConfigStore (idempotent)."""
-    from hydra.core.config_store import ConfigStore
-
-    cs = ConfigStore.instance()
-    # one schema an app: conf/<app>.yaml starts its defaults with <app>_schema
-    for name, node in (
-        ("config_schema", AppConfig),  # scripts/optimize.py, conf/config.yaml
-        ("simulate_schema", SimulateConfig),
-        ("calibrate_schema", CalibrateConfig),
-        ("robot_job_schema", RobotJobConfig),
-    ):
-        cs.store(name=name, node=node)
-    for kind, (config, _) in BRUSHES.items():
-        cs.store(group="brush", name=f"{kind}_schema", node=config)
-    cs.store(group="robot", name="panda_schema", node=RobotConfig)
-    from torchcalli.twin import TwinConfig  # the twin's effects pull in pybullet: load late
-
-    cs.store(group="twin", name="twin_schema", node=TwinConfig)
-    from torchcalli.data.build import DatasetJobConfig  # it reads AppConfig from here
-
-    cs.store(name="dataset_schema", node=DatasetJobConfig)

@@ -18,10 +18,8 @@ Jacobian (``render_jacobian``)::
    are independent), so the brush's time recurrence runs once, on batched
    tangents. A brush with ``footprint_tangents`` (the dynamic one) writes its
    derivative out, and :func:`torchcalli.render.splat_tangents` the layout's;
-   any other brush goes through torch.func.jvp, vmapped over the tangents (in
-   torch 2.13 forward mode costs a Python decomposition for every multiply and
-   add: through torch.func.jvp the dynamic brush took 5.7 s of a 14.5 s solve of
-   思 under the profiler, 3.4 s of it in the friction loop).
+   any other brush goes through torch.func.jvp, vmapped over the tangents (the
+   slow path: forward mode decomposes every multiply and add in Python).
    The waist is small: 6 footprint numbers, 7 K splat numbers per sample.
 2. ``d rho / ds`` in closed form on each mark's window (a few dozen pixels per
    splat; :func:`torchcalli.render.rasterize_jacobian`).

@@ -33,7 +33,7 @@ __all__ = [
     "MAX_ORDER",
     "cgl_nodes",
     "barycentric_weights",
-    "sample_times",
+    "sample_taus",
     "interpolation_matrix",
     "OrderBatch",
     "ONE_PIECE",
@@ -99,7 +99,7 @@ def barycentric_weights(
     return w.to(dtype=dtype, device=device)
 
 
-def sample_times(
+def sample_taus(
     m: int, *, dtype: torch.dtype = torch.float64, device: torch.device | str | None = None
 ) -> Tensor:
     """Normalised stroke times of the dense samples.
@@ -203,7 +203,7 @@ def piece_matrix(
     _check_count("order n", n, 1)
     _check_count("number of samples m", m, 2)
     edges = torch.tensor(b, dtype=torch.float64)
-    tau = sample_times(m)
+    tau = sample_taus(m)
     piece = (torch.searchsorted(edges, tau, right=True) - 1).clamp(0, len(b) - 2)
     out = torch.zeros(m, piece_columns(n, b), dtype=torch.float64)
     for i in range(len(b) - 1):

@@ -2,7 +2,7 @@
 
 ``build_brush(cfg)`` makes the brush a config describes. Every brush follows
 :class:`Brush`. A new brush is one module: its config dataclass (with ``kind``
-and ``check()``), its brush class, and ``register_brush(kind, Config, Brush)``
+and ``check()``), its brush class, and ``add_brush(kind, Config, Brush)``
 at import; ``conf/brush/<kind>.yaml`` (``defaults: [<kind>_schema]``) makes it
 a Hydra option.
 """
@@ -19,7 +19,8 @@ from torchcalli.brush.calibration import Calibration, fit_brush, load_measuremen
 from torchcalli.brush.config import M_TO_MM, DynamicBrushConfig, SimpleBrushConfig
 from torchcalli.brush.dynamic import DynamicBrush, teardrop_footprint
 from torchcalli.brush.simple import STATE_SIZE, SimpleBrush
-from torchcalli.errors import TorchcalliError, first_line
+from torchcalli.checks import as_config
+from torchcalli.errors import TorchcalliError
 
 __all__ = [
     "BRUSHES",
@@ -34,7 +35,7 @@ __all__ = [
     "brush_config",
     "build_brush",
     "fit_brush",
-    "register_brush",
+    "add_brush",
     "load_measurements",
     "teardrop_footprint",
 ]
@@ -61,13 +62,13 @@ class Brush(Protocol):
 BRUSHES: dict[str, tuple[type, type]] = {}
 
 
-def register_brush(kind: str, config: type, brush: type) -> None:
+def add_brush(kind: str, config: type, brush: type) -> None:
     """Make ``kind`` a brush: ``build_brush``, the configs and Hydra's ``brush=`` know it."""
     BRUSHES[kind] = (config, brush)
 
 
-register_brush("simple", SimpleBrushConfig, SimpleBrush)
-register_brush("dynamic", DynamicBrushConfig, DynamicBrush)
+add_brush("simple", SimpleBrushConfig, SimpleBrush)
+add_brush("dynamic", DynamicBrushConfig, DynamicBrush)
 
 
 def brush_config(brush: Any = None):
@@ -85,11 +86,7 @@ def brush_config(brush: Any = None):
         kind = brush.get("kind") if isinstance(brush, dict) else brush
         use = " or ".join(f"brush={k}" for k in sorted(BRUSHES))
         raise TorchcalliError(f"unknown brush {kind!r}: use {use}")
-    schema = OmegaConf.structured(BRUSHES[brush["kind"]][0])
-    try:
-        return OmegaConf.to_object(OmegaConf.merge(schema, brush))
-    except Exception as exc:  # omegaconf's ValidationError / ConfigKeyError
-        raise TorchcalliError(f"bad brush config: {first_line(exc)}") from None
+    return as_config(BRUSHES[brush["kind"]][0], brush, "brush config")
 
 
 def _as_dict(cfg: Any) -> dict:

@@ -28,11 +28,11 @@ import socket
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
-from omegaconf import MISSING
 from torch import Tensor
 
 from torchcalli.chars import (
@@ -44,10 +44,12 @@ from torchcalli.chars import (
     load_character,
     parse_name,
 )
-from torchcalli.checks import check_ranges
 from torchcalli.config import AppConfig
 from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.io import atomic_write, atomic_write_text, file_digest, parse_json, read_json
+
+if TYPE_CHECKING:  # the job schema is registered with the others, above this module
+    from torchcalli.jobs import DatasetJobConfig
 
 INDEX = "index.jsonl"
 SETTINGS = "settings.json"
@@ -74,36 +76,6 @@ class RayConfig:
     address: str | None = None
     num_cpus: int | None = None
     gpus_per_task: float | None = None
-
-
-@dataclass
-class DatasetJobConfig(AppConfig):
-    """``scripts/dataset.py``: the main job's settings plus where and what to write."""
-
-    out: str = MISSING
-    chars: str = "embedded"  # all, embedded, a string of characters, or a file of them
-    batch_size: int = 4  # characters per task (one LM batch on one device)
-    shard_size: int = 256  # characters per shard, rounded to whole batches
-    progress: bool = True  # a progress bar with the rate and the time left, on stderr
-    ray: RayConfig = field(default_factory=RayConfig)
-    tensorboard: bool = False
-
-    def check(self) -> None:
-        """The main job's settings and this job's, before any work."""
-        super().check()
-        check_ranges(
-            "",
-            self,
-            {"batch_size": (1, 1024, True, True), "shard_size": (1, 1_000_000, True, True)},
-            integers=("batch_size", "shard_size"),
-        )
-        check_ranges(
-            "ray",
-            self.ray,
-            {"num_cpus": (1, 100_000, True, True), "gpus_per_task": (0.0, 64.0, True, True)},
-            integers=("num_cpus",),
-            optional=("num_cpus", "gpus_per_task"),
-        )
 
 
 # --------------------------------------------------------------------------- characters
@@ -545,7 +517,7 @@ def _run_shards(job, out: Path, shards, todo, rows: list[dict], settings: dict) 
             except OSError as exc:
                 raise TorchcalliError(f"cannot write into out={out}: {first_line(exc)}") from None
         task = ray.remote(num_cpus=1, num_gpus=gpus)(optimise_batch)
-        app = AppConfig(**{f: getattr(job, f) for f in AppConfig.__dataclass_fields__})
+        app = job.app()
         pending = {}
         for k in todo:
             for b, batch in enumerate(shards[k]):
@@ -606,7 +578,6 @@ def _write_shard(out: Path, k: int, items: list[dict], rows: list[dict]) -> list
 
 
 __all__ = [
-    "DatasetJobConfig",
     "RayConfig",
     "build",
     "check_shards",

@@ -44,8 +44,8 @@ def setup(cfg) -> Setup:
     brush, effects = build_brush(app.brush), ()
     if app.sim2real.effects:
         # plan for the world the diagnosis found: its effects wrap the brush, and the
-        # image effects change the reference aimed at (torchcalli.sim2real.catalog)
-        from torchcalli.sim2real.catalog import EffectBrush, load_effects
+        # image effects change the reference aimed at (torchcalli.effects)
+        from torchcalli.effects import EffectBrush, load_effects
 
         effects = tuple(load_effects(app.sim2real.effects))
         speed = app.schedule.write_speed_mm_s

@@ -99,9 +99,8 @@ def refine(prob: Problems, x: Tensor, info: lm.LMInfo, fine, label: str, writer)
 
 
 #: An LM batch of its own costs about as much a solver iteration as this many problem
-#: node columns more in a batch (2-core AMD EPYC: 47 ms against 0.36 ms a column, fitted
-#: to the times of 思 and of 16 characters, one batch and by width): narrower strokes
-#: join a wider batch while padding them costs less.
+#: node columns more in a batch (fitted to measured times: docs/bench_optimize.md):
+#: narrower strokes join a wider batch while padding them costs less.
 BATCH_COLUMNS = 128
 
 

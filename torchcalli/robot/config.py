@@ -17,8 +17,8 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from torchcalli.checks import check_ranges
-from torchcalli.errors import TorchcalliError, first_line
+from torchcalli.checks import as_config, check_ranges
+from torchcalli.errors import TorchcalliError
 
 __all__ = [
     "PANDA_ACCELERATION_LIMIT_RAD_S2",
@@ -316,19 +316,7 @@ def as_robot_config(cfg: RobotConfig | Mapping | None) -> RobotConfig:
     Missing keys take their defaults; an unknown key or a wrong type is a
     :class:`TorchcalliError` naming it.
     """
-    if cfg is None:
-        return RobotConfig()
-    if isinstance(cfg, RobotConfig):
-        return cfg
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
-
-    try:
-        merged = OmegaConf.merge(OmegaConf.structured(RobotConfig), cfg)
-        return OmegaConf.to_object(merged)
-    except OmegaConfBaseException as exc:
-        msg = first_line(exc)
-        raise TorchcalliError(f"bad robot config: {msg}") from None
+    return as_config(RobotConfig, cfg, "robot config")
 
 
 def check_stream_config(cfg: RobotConfig) -> None:

@@ -1,9 +1,11 @@
 """Sim-to-real diagnosis: where, why and by how much the written character differs.
 
 Given what the optimiser simulated for a character and a scan of what the robot
-(or the simulated twin world) really wrote, :mod:`torchcalli.sim2real.where`
-registers the scan onto the simulation and measures the gap per character,
-stroke, stroke part and along each stroke's width; other modules of this package
+(or the simulated twin world) really wrote, :mod:`~torchcalli.sim2real.scan` reads
+the scan as ink, :mod:`~torchcalli.sim2real.registration` registers it onto the
+simulation, :mod:`~torchcalli.sim2real.gap` measures the gap per character,
+stroke, stroke part and along each stroke's width and
+:mod:`~torchcalli.sim2real.charts` draws it; other modules of this package
 name the unmodelled effect that explains the gap and how far modelling it
 shrinks it.
 """

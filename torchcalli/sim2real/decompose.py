@@ -6,7 +6,7 @@ twice is a *rescan*). Every measure here is the disagreement of two inks::
     d(A, B) = |(A > 0.5) xor (B > 0.5)| / |S > 0.5|
 
 the pixels inked in one and not the other, as a fraction of the simulated ink S
-(the missing plus the extra fraction of :func:`~torchcalli.sim2real.where.gap`).
+(the missing plus the extra fraction of :func:`~torchcalli.sim2real.gap.gap`).
 For binary masks d is the squared difference, so noise theory applies: two
 independent draws of one ink differ by twice its variance about their mean.
 
@@ -42,7 +42,8 @@ import torch
 
 from torchcalli.errors import TorchcalliError
 from torchcalli.optimize.metrics import iou
-from torchcalli.sim2real import where
+from torchcalli.sim2real.registration import Registration, register
+from torchcalli.sim2real.scan import load_scan, resample
 
 __all__ = [
     "PARTS",
@@ -192,7 +193,7 @@ def register_scans(
     size_mm: float,
     character: str | None = None,
     names: Sequence[str] | None = None,
-) -> tuple[np.ndarray, np.ndarray, list[where.Registration]]:
+) -> tuple[np.ndarray, np.ndarray, list[Registration]]:
     """Each scan on the canvas as it lies and registered, as the diagnosis reads it.
 
     The ink is stretched so that solid ink reads 1 (:func:`~torchcalli.sim2real.run.contrast`),
@@ -200,7 +201,7 @@ def register_scans(
     aligning differently written ink moves it that much, which stays in the gap.
 
     Args:
-        scans: N (H, W) ink in [0, 1] (:func:`~torchcalli.sim2real.where.load_scan`).
+        scans: N (H, W) ink in [0, 1] (:func:`~torchcalli.sim2real.scan.load_scan`).
         simulated: (P, P) simulated ink in [0, 1].
         size_mm: side of the character box, mm.
         character: the character's name, for a failed registration's message.
@@ -216,11 +217,11 @@ def register_scans(
     raw, registered, regs = [], [], []
     for k, scan in enumerate(scans):
         try:
-            reg = where.register(scan, simulated, size_mm, character=character)
+            reg = register(scan, simulated, size_mm, character=character)
         except TorchcalliError as exc:
             name = names[k] if names is not None else f"scan {k}"
             raise TorchcalliError(f"{name}: {exc}") from None
-        flat = contrast(where.resample(np.asarray(scan, dtype=np.float64), p), simulated)
+        flat = contrast(resample(np.asarray(scan, dtype=np.float64), p), simulated)
         raw.append(flat)
         registered.append(contrast(reg.aligned, simulated) if significant(reg) else flat)
         regs.append(reg)
@@ -447,7 +448,7 @@ def prepare(entry: Entry) -> Prepared:
     from torchcalli.config import AppConfig
 
     files = list(dict.fromkeys([*entry.observed, *(p for pair in entry.rescans for p in pair)]))
-    images = {p: where.load_scan(p) for p in files}
+    images = {p: load_scan(p) for p in files}
     first = files[0]
     for p in files[1:]:
         if images[p].shape != images[first].shape:
@@ -472,8 +473,8 @@ def prepare(entry: Entry) -> Prepared:
 
         load_character(entry.char)  # an unknown character fails now, not after the others
         app = AppConfig(char=entry.char)
-        source = where.load_scan(entry.simulated)
-        simulated = where.resample(source, int(app.canvas.eval_pixels))
+        source = load_scan(entry.simulated)
+        simulated = resample(source, int(app.canvas.eval_pixels))
     raw, registered, regs = register_scans(
         [images[p] for p in files],
         simulated,

@@ -31,9 +31,9 @@ from torch import Tensor
 from torchcalli import lm
 from torchcalli.canvas import Canvas
 from torchcalli.checks import check_ranges
+from torchcalli.effects import CATALOG
 from torchcalli.errors import TorchcalliError
 from torchcalli.optimize import iou
-from torchcalli.sim2real.catalog import CATALOG
 from torchcalli.sim2real.model import Layout, Scene, render
 
 __all__ = ["DiagnoseConfig", "Fit", "fit_hypotheses", "select_effects", "stroke_regions"]

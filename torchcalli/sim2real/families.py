@@ -5,7 +5,7 @@ arm, ink running dry, ink bleeding, a misplaced sheet, a crooked scan, another
 brush, or something no catalog effect describes. A form changes the commanded
 path, the brush's marks, the strokes or the ink on the page; the page is then
 scanned with mild noise. Nothing here imports ``torchcalli.twin`` or
-``torchcalli.sim2real.catalog``: a form is a user's guess at an effect, not the
+``torchcalli.effects``: a form is a user's guess at an effect, not the
 catalog's own physics, so a diagnosis that names it has generalised.
 """
 

@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from torchcalli.canvas import Canvas
+from torchcalli.effects import CATALOG, Effect, Marks, Written
 from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import Footprint
 from torchcalli.imaging import composite
@@ -31,7 +32,6 @@ from torchcalli.render import (
 )
 from torchcalli.robot.config import RobotConfig
 from torchcalli.schedule import Schedule
-from torchcalli.sim2real.catalog import CATALOG, Effect, Marks, Written
 from torchcalli.simulate import simulate
 
 __all__ = ["Layout", "Scene", "check_dipped", "render"]

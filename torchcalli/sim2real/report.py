@@ -9,10 +9,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from torchcalli.effects import save_effects
 from torchcalli.imaging import ink_to_gray
 from torchcalli.io import atomic_dir
-from torchcalli.sim2real import where
-from torchcalli.sim2real.catalog import save_effects
+from torchcalli.sim2real.charts import stroke_error_chart, width_chart
+from torchcalli.sim2real.gap import overlay_map
 
 __all__ = ["FILES", "write_diagnosis", "markdown", "write_decomposition", "decomposition_chart"]
 
@@ -174,13 +175,13 @@ def write_diagnosis(
         (tmp / "report.md").write_text(markdown(report), encoding="utf-8")
         (tmp / "effects.yaml").write_text(save_effects(diagnosis.effects), encoding="utf-8")
         small = diagnosis.observed_small
-        _png(tmp / "overlay.png", where.overlay_map(diagnosis.aligned, diagnosis.simulated))
-        _png(tmp / "overlay_fitted.png", where.overlay_map(small, diagnosis.fitted))
+        _png(tmp / "overlay.png", overlay_map(diagnosis.aligned, diagnosis.simulated))
+        _png(tmp / "overlay_fitted.png", overlay_map(small, diagnosis.fitted))
         _png(tmp / "observed.png", ink_to_gray(diagnosis.aligned))
         _png(tmp / "simulated.png", ink_to_gray(diagnosis.simulated))
         _png(tmp / "fitted.png", ink_to_gray(diagnosis.fitted))
-        _png(tmp / "strokes.png", where.stroke_error_chart(diagnosis.gap))
-        _png(tmp / "widths.png", where.width_chart(diagnosis.gap))
+        _png(tmp / "strokes.png", stroke_error_chart(diagnosis.gap))
+        _png(tmp / "widths.png", width_chart(diagnosis.gap))
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 

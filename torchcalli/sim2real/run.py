@@ -2,7 +2,7 @@
 
 ``diagnose(result, app, observed)`` takes a run's result and configuration and
 the observed ink of its writing (a scan read with
-:func:`~torchcalli.sim2real.where.load_scan`) and returns a :class:`Diagnosis`:
+:func:`~torchcalli.sim2real.scan.load_scan`) and returns a :class:`Diagnosis`:
 the contract of ``diagnosis.json`` (verdict, gap, effects, where, registration)
 and the images of the report.
 """
@@ -18,12 +18,14 @@ import torch
 from torch import Tensor
 
 from torchcalli.canvas import Canvas
+from torchcalli.effects import CATALOG
 from torchcalli.imaging import composite, gray_to_ink
 from torchcalli.optimize import iou
-from torchcalli.sim2real import where
-from torchcalli.sim2real.catalog import CATALOG
 from torchcalli.sim2real.diagnose import DiagnoseConfig, select_effects, stroke_regions
+from torchcalli.sim2real.gap import gap as measure_gap
 from torchcalli.sim2real.model import Layout, Scene, check_dipped, render
+from torchcalli.sim2real.registration import Registration, register
+from torchcalli.sim2real.scan import resample, sample
 from torchcalli.simulate import as_brush, simulate
 
 __all__ = [
@@ -48,7 +50,7 @@ class Diagnosis:
         fitted: (H, W) the model with the chosen effects on the diagnosis raster
             (the simulation when none is chosen), and ``observed_small`` the
             observation there.
-        gap: the full :func:`~torchcalli.sim2real.where.gap` dict.
+        gap: the full :func:`~torchcalli.sim2real.gap.gap` dict.
         effects: [(effect, values (k,))] chosen, for ``effects.yaml``.
         scene: the model on the diagnosis raster (for :mod:`~torchcalli.sim2real.shared`).
     """
@@ -116,13 +118,13 @@ def diagnose(
     traj = result.trajectory.detach().cpu().double()
     schedule = result.schedule
     sim_strokes, simulated = simulated_ink(result, app)
-    reg = where.register(observed, simulated, size_mm, character=result.char)
+    reg = register(observed, simulated, size_mm, character=result.char)
     registered = contrast(reg.aligned, simulated)
     moved = _registration_entry(observed, registered, simulated, reg)
     # a transform within what aligning differently written ink gives is not the page's:
     # the scan is taken as it lies, so that a shift of the writing itself stays in the gap
     aligned = registered if moved["significant"] else moved["raw"]
-    gap = where.gap(aligned, sim_strokes.numpy(), traj.numpy(), size_mm)
+    gap = measure_gap(aligned, sim_strokes.numpy(), traj.numpy(), size_mm)
     t_where = time.perf_counter() - t0
 
     lift = float(app.robot.motion.approach_speed_mm_s)
@@ -133,7 +135,7 @@ def diagnose(
         canvas = Canvas(size_mm=size_mm, pixels=pixels)
         scene = Scene(traj, schedule, brush, canvas, app.splat, lift, app.robot)
         regions = stroke_regions(scene.identity_strokes, canvas, cfg.region_mm)
-        return scene, torch.from_numpy(where.sample(aligned, pixels)), regions
+        return scene, torch.from_numpy(sample(aligned, pixels)), regions
 
     scene, small, regions = on_raster(int(cfg.pixels))
     given_effects = None if given is None else given_gap(scene, small, given)
@@ -262,7 +264,7 @@ def given_gap(scene: Scene, observed: Tensor, effects: list) -> dict:
 SIGNIFICANT = {"shift_mm": 0.5, "rotation_deg": 0.5, "scale": 0.02}
 
 
-def significant(reg: where.Registration) -> bool:
+def significant(reg: Registration) -> bool:
     """Whether a registration moves the page more than :data:`SIGNIFICANT`: the page was off."""
     return bool(
         float(np.hypot(*reg.shift_mm)) >= SIGNIFICANT["shift_mm"]
@@ -273,9 +275,7 @@ def significant(reg: where.Registration) -> bool:
 
 def _registration_entry(observed, aligned, simulated, reg) -> dict:
     """Whether the scan was significantly off the canvas, and the gap registering removed."""
-    raw = contrast(
-        where.resample(np.asarray(observed, dtype=np.float64), simulated.shape[0]), simulated
-    )
+    raw = contrast(resample(np.asarray(observed, dtype=np.float64), simulated.shape[0]), simulated)
     before = float(((raw - simulated) ** 2).sum())
     after = float(((aligned - simulated) ** 2).sum())
     return {
@@ -327,7 +327,7 @@ def recover_trajectory(character, simulated: np.ndarray, app, writer=None):
 
     su = setup(app)
     glyph = composite(character.stroke_masks(su.canvas)).numpy()
-    small = where.resample(np.asarray(simulated, dtype=np.float64), su.canvas.pixels)
-    reg = where.register(small, glyph, su.canvas.size_mm, character=character.char)
+    small = resample(np.asarray(simulated, dtype=np.float64), su.canvas.pixels)
+    reg = register(small, glyph, su.canvas.size_mm, character=character.char)
     refs = stroke_references(reg.aligned, character, su.canvas)
     return optimize_loaded([character], su, writer, references=[refs])[0], reg

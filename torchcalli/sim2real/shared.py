@@ -15,8 +15,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from torchcalli.effects import CATALOG
 from torchcalli.errors import TorchcalliError
-from torchcalli.sim2real.catalog import CATALOG
 from torchcalli.sim2real.diagnose import CHUNK, DiagnoseConfig, solve_params
 from torchcalli.sim2real.model import Layout, Scene, render
 

@@ -28,8 +28,9 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.imaging import composite
 from torchcalli.lm import LMConfig
 from torchcalli.optimize import iou, optimize_loaded, setup
-from torchcalli.sim2real import families, where
+from torchcalli.sim2real import families
 from torchcalli.sim2real.diagnose import NONE, UNEXPLAINED, DiagnoseConfig
+from torchcalli.sim2real.registration import register
 from torchcalli.sim2real.run import diagnose, observed_ink
 from torchcalli.simulate import as_brush
 from torchcalli.traj import MAX_ORDER, MIN_ORDER
@@ -187,7 +188,7 @@ def _reference_iou(scan, character, app: AppConfig) -> float:
     canvas = Canvas(size_mm=app.canvas.size_mm, pixels=app.canvas.eval_pixels)
     glyph = composite(character.stroke_masks(canvas)).numpy()
     scan = getattr(scan, "observed", scan)
-    reg = where.register(observed_ink(scan), glyph, canvas.size_mm, min_iou=0.1)
+    reg = register(observed_ink(scan), glyph, canvas.size_mm, min_iou=0.1)
     return float(iou(torch.from_numpy(reg.aligned), torch.from_numpy(glyph)))
 
 
@@ -261,7 +262,7 @@ def trial(index: int, cfg: ValidateConfig, pool: list[str], tmp_dir, source: str
     plannable = [ev for ev, p in zip(d.effects, plans, strict=True) if p]
     row["unplanned"] = [e.name for (e, _), p in zip(d.effects, plans, strict=True) if not p]
     if plannable:
-        from torchcalli.sim2real.catalog import save_effects
+        from torchcalli.effects import save_effects
 
         path = tmp_dir / f"effects-{index}.yaml"
         path.write_text(save_effects(plannable), encoding="utf-8")

@@ -41,7 +41,7 @@ from torchcalli.checks import check_enabled, check_ranges
 from torchcalli.errors import TorchcalliError
 from torchcalli.twin.raster import Raster
 
-__all__ = ["PaperConfig", "apply", "grain_texture", "spread_mm", "validate"]
+__all__ = ["SheetConfig", "apply", "grain_texture", "spread_mm", "validate"]
 
 #: Ratio of neighbouring sigmas in the blur stack. Mixing two Gaussians whose sigmas
 #: differ by 1.5x, linearly in variance, is within a few per cent of the Gaussian of
@@ -53,7 +53,7 @@ _FIBRE_ANGLES = 8
 
 
 @dataclass
-class PaperConfig:
+class SheetConfig:
     """The paper: capillary spread of the wet ink and the fibre grain.
 
     The defaults are a believable small bleed on Xuan paper: a stroke written at
@@ -98,9 +98,9 @@ class PaperConfig:
         validate(self)
 
 
-def validate(cfg: PaperConfig) -> None:
+def validate(cfg: SheetConfig) -> None:
     """Raise a one-line :class:`TorchcalliError` naming ``twin.paper.<field>`` if a
-    setting is out of its range (see :class:`PaperConfig`)."""
+    setting is out of its range (see :class:`SheetConfig`)."""
     check_enabled("twin.paper", cfg)
     check_ranges(
         "twin.paper",
@@ -119,7 +119,7 @@ def validate(cfg: PaperConfig) -> None:
     )
 
 
-def spread_mm(dwell: np.ndarray, cfg: PaperConfig) -> np.ndarray:
+def spread_mm(dwell: np.ndarray, cfg: SheetConfig) -> np.ndarray:
     """Spread (Gaussian sigma) of the mobile ink after a dwell, Washburn's law.
 
     Args:
@@ -179,7 +179,7 @@ def _spread(ink: np.ndarray, sigma_px: np.ndarray) -> np.ndarray:
     return out
 
 
-def grain_texture(raster: Raster, cfg: PaperConfig, rng: np.random.Generator) -> np.ndarray:
+def grain_texture(raster: Raster, cfg: SheetConfig, rng: np.random.Generator) -> np.ndarray:
     """The sheet's fibre felt: zero mean, unit standard deviation, (H, W) on ``raster``.
 
     Fibres are centred at a Poisson process of ``fibre_density_per_mm2`` (drawn on a
@@ -229,7 +229,7 @@ def apply(
     ink: np.ndarray,
     dwell: np.ndarray,
     raster: Raster,
-    cfg: PaperConfig,
+    cfg: SheetConfig,
     rng: np.random.Generator,
     texture: np.ndarray | None = None,
 ) -> np.ndarray:

@@ -26,8 +26,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torchcalli.checks import check_ranges
-from torchcalli.errors import TorchcalliError, first_line
+from torchcalli.checks import as_config, check_ranges
+from torchcalli.errors import TorchcalliError
 from torchcalli.robot.program import APPROACH, DIP, LIFT, WRITE, check_on_sheet, paper_pose
 from torchcalli.twin import arm, bristles, calibration, contact, ink, marks, paper, scan
 from torchcalli.twin.raster import Raster, StrokePath
@@ -60,7 +60,7 @@ class TwinConfig:
     contact: contact.ContactConfig = field(default_factory=contact.ContactConfig)
     bristles: bristles.BristlesConfig = field(default_factory=bristles.BristlesConfig)
     ink: ink.InkConfig = field(default_factory=ink.InkConfig)
-    paper: paper.PaperConfig = field(default_factory=paper.PaperConfig)
+    paper: paper.SheetConfig = field(default_factory=paper.SheetConfig)
     scan: scan.ScanConfig = field(default_factory=scan.ScanConfig)
 
     def check(self, size_mm: float | None = None) -> None:
@@ -83,17 +83,7 @@ class TwinConfig:
 
 def as_twin_config(cfg: Any = None) -> TwinConfig:
     """A :class:`TwinConfig` from None (``ideal``), itself, a dict or a Hydra node."""
-    if cfg is None:
-        return TwinConfig()
-    if isinstance(cfg, TwinConfig):
-        return cfg
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
-
-    try:
-        return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TwinConfig), cfg))
-    except OmegaConfBaseException as exc:
-        raise TorchcalliError(f"bad twin config: {first_line(exc)}") from None
+    return as_config(TwinConfig, cfg, "twin config")
 
 
 @dataclass(frozen=True, eq=False)

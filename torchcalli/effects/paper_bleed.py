@@ -15,7 +15,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from torchcalli.sim2real.catalog import Effect, Param, register
+from torchcalli.effects import Effect, Param, catalogued
 
 #: Largest kernel half-width, in sigmas.
 TRUNCATE = 3.0
@@ -37,7 +37,7 @@ def gaussian_blur(image, sigma_px, max_sigma_px: float):
     return img[0]
 
 
-@register
+@catalogued
 class PaperBleed(Effect):
     name = "paper_bleed"
     stage = "image"

@@ -13,7 +13,7 @@ from dataclasses import replace
 
 import torch
 
-from torchcalli.sim2real.catalog import Effect, Param, Written, register
+from torchcalli.effects import Effect, Param, Written, catalogued
 
 #: Length over which suppressed marks fade in or out, mm.
 KNEE_MM = 2.0
@@ -39,7 +39,7 @@ def contact_arc(points: torch.Tensor, width: torch.Tensor) -> tuple[torch.Tensor
     return arc - arc.gather(1, first), arc.gather(1, last) - arc
 
 
-@register
+@catalogued
 class TouchDown(Effect):
     name = "touch_down"
     stage = "footprint"

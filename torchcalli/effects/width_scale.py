@@ -12,10 +12,10 @@ from dataclasses import replace
 
 import torch
 
-from torchcalli.sim2real.catalog import Effect, Param, Written, register
+from torchcalli.effects import Effect, Param, Written, catalogued
 
 
-@register
+@catalogued
 class WidthScale(Effect):
     name = "width_scale"
     stage = "footprint"

@@ -19,9 +19,7 @@ scale the nominal servo: ``time_scale`` s stretches its time constants
 (Kp = Kp0 / s^2, Kd = Kd0 rho / s: s = 0 is a perfect servo, the identity),
 ``damping_scale`` rho its damping ratio, ``feedforward`` is a. What it leaves:
 the configuration dependence of J and M across the box, torque limits and
-friction. On two twin trials (seed 4: 石 and 雨, servo gains 0.66x and 0.54x)
-it puts the tip within 0.03 and 0.05 mm of the simulated arm's on average,
-where the command is 1.3 and 1.8 mm off.
+friction (how close it comes to the twin's arm: docs/diagnosis.md).
 
 Each stroke starts in the servo's steady state of the program's descent (straight
 down at the approach speed, ``Written.lift_speed_mm_s``); the command between
@@ -36,9 +34,9 @@ from dataclasses import dataclass
 
 import torch
 
+from torchcalli.effects import Effect, Param, Written, catalogued
 from torchcalli.robot.config import RobotConfig
 from torchcalli.schedule import sample_times
-from torchcalli.sim2real.catalog import Effect, Param, Written, register
 
 #: Time step of the servo's discretisation, s (the twin's path is matched to 0.03 mm
 #: at 2 to 20 ms alike: the command is linear between samples ~50 ms apart).
@@ -69,10 +67,10 @@ _SERVOS: dict[str, Servo] = {}
 def servo_of(robot: RobotConfig | None) -> Servo:
     """The nominal servo of the workcell ``robot`` (None: the default Panda) at the
     centre of its character box, just on the paper; computed once per setting."""
+    from torchcalli.robot.dynamics import FRANKA_KD_NMS_RAD, FRANKA_KP_NM_RAD, mass_matrix
     from torchcalli.robot.ik import solve_ik
     from torchcalli.robot.program import brush_rotation, paper_pose, paper_to_base
     from torchcalli.robot.urdf import load_robot
-    from torchcalli.twin.arm import FRANKA_KD_NMS_RAD, FRANKA_KP_NM_RAD, mass_matrix
 
     robot = RobotConfig() if robot is None else robot
     key = repr(robot)
@@ -153,7 +151,7 @@ def executed(points: torch.Tensor, theta: torch.Tensor, written: Written) -> tor
     return interp_path(grid[None].expand(n, count), command - tip_error, t)
 
 
-@register
+@catalogued
 class TrackingLag(Effect):
     name = "tracking_lag"
     stage = "points"

@@ -1,4 +1,5 @@
-"""torchcalli.sim2real.where: reading scans, registration, the gap and its pictures."""
+"""torchcalli.sim2real scan, registration, gap and charts: reading scans, registering them,
+the gap and its pictures."""
 
 from __future__ import annotations
 
@@ -17,7 +18,16 @@ from torchcalli.brush.config import SimpleBrushConfig
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
 from torchcalli.optimize import composite
-from torchcalli.sim2real import where
+from torchcalli.sim2real import registration
+from torchcalli.sim2real.charts import (
+    stroke_error_chart,
+    stroke_error_figure,
+    width_chart,
+    width_figure,
+)
+from torchcalli.sim2real.gap import gap, overlay_map
+from torchcalli.sim2real.registration import register, similarity_matrix
+from torchcalli.sim2real.scan import load_scan, resample, sample
 
 P = 256
 SIZE = 120.0
@@ -76,10 +86,10 @@ def test_load_scan_reads_png_and_jpeg_by_content(tmp_path, capsules):
     color = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
     png = tmp_path / "scan.png"
     png.write_bytes(cv2.imencode(".png", color)[1].tobytes())
-    np.testing.assert_allclose(where.load_scan(png), ink, atol=1 / 255 + 1e-9)
+    np.testing.assert_allclose(load_scan(png), ink, atol=1 / 255 + 1e-9)
     fake = tmp_path / "jpeg_inside.png"  # as the authors' scans: JPEG bytes, .png name
     fake.write_bytes(cv2.imencode(".jpg", color, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes())
-    got = where.load_scan(fake)
+    got = load_scan(fake)
     assert got.shape == (P, P) and got.dtype == np.float64
     assert np.abs(got - ink).mean() < 0.01
 
@@ -89,7 +99,7 @@ def test_load_scan_takes_grey_paper_as_no_ink(tmp_path, capsules):
     gray = np.round(230 * (1 - ink)).astype(np.uint8)  # grey paper at 230, ink to black
     path = tmp_path / "grey.png"
     cv2.imwrite(str(path), gray)
-    got = where.load_scan(path)
+    got = load_scan(path)
     assert got[ink == 0].max() < 0.01
     np.testing.assert_allclose(got, ink, atol=0.01)
 
@@ -116,7 +126,7 @@ def test_load_scan_refuses_bad_files(tmp_path, content, message):
     elif content == "empty":
         path.write_bytes(b"")
     with pytest.raises(TorchcalliError, match=message) as err:
-        where.load_scan(path)
+        load_scan(path)
     assert str(path) in str(err.value) and "\n" not in str(err.value)
 
 
@@ -126,16 +136,16 @@ def test_load_scan_refuses_bad_files(tmp_path, content, message):
 def test_similarity_matrix_is_opencvs_rotation_about_the_box_centre():
     # shift 0: cv2.getRotationMatrix2D about the box centre, whose OpenCV pixel
     # coordinate is (P - 1) / 2 (pixel i's centre is (i + 0.5) mm_per_px)
-    m = where.similarity_matrix((0.0, 0.0), 7.0, 1.03, SIZE, P)
+    m = similarity_matrix((0.0, 0.0), 7.0, 1.03, SIZE, P)
     c = (P - 1) / 2
     np.testing.assert_allclose(m, cv2.getRotationMatrix2D((c, c), 7.0, 1.03), atol=1e-9)
     # counter-clockwise on the image: a point right of the centre moves up (y down)
-    q = where.similarity_matrix((0.0, 0.0), 7.0, 1.0, SIZE, P) @ np.array([c + 50, c, 1.0])
+    q = similarity_matrix((0.0, 0.0), 7.0, 1.0, SIZE, P) @ np.array([c + 50, c, 1.0])
     np.testing.assert_allclose(
         q - [c, c], [50 * math.cos(0.1222), -50 * math.sin(0.1222)], atol=0.01
     )
     # the shift moves the box centre by shift / mm_per_px pixels
-    m = where.similarity_matrix((3.0, -1.5), 0.0, 1.0, SIZE, P)
+    m = similarity_matrix((3.0, -1.5), 0.0, 1.0, SIZE, P)
     np.testing.assert_allclose(m @ np.array([c, c, 1.0]), [c + 3 / MM, c - 1.5 / MM], atol=1e-9)
 
 
@@ -145,7 +155,7 @@ def test_similarity_matrix_is_the_twin_scanners():
 
     args = ((1.5, -2.0), 3.0, 1.02)
     np.testing.assert_allclose(
-        where.similarity_matrix(*args, SIZE, 200), scan.page_matrix(200, SIZE, *args), atol=1e-9
+        similarity_matrix(*args, SIZE, 200), scan.page_matrix(200, SIZE, *args), atol=1e-9
     )
 
 
@@ -160,11 +170,11 @@ def test_similarity_matrix_is_the_twin_scanners():
 )
 def test_register_recovers_a_known_misregistration(simulated, shift, rotation, scale, pixels):
     base = cv2.resize(simulated, (pixels, pixels), interpolation=cv2.INTER_LINEAR)
-    m = where.similarity_matrix(shift, rotation, scale, SIZE, pixels)  # the scanner
+    m = similarity_matrix(shift, rotation, scale, SIZE, pixels)  # the scanner
     scan = cv2.warpAffine(np.clip(base, 0, 1), m, (pixels, pixels), flags=cv2.INTER_LINEAR)
     rng = np.random.default_rng(1)
     scan = np.clip(cv2.GaussianBlur(scan, (0, 0), 1.0) + rng.normal(0, 0.05, scan.shape), 0, 1)
-    reg = where.register(scan, simulated, SIZE, character="synthetic")
+    reg = register(scan, simulated, SIZE, character="synthetic")
     assert np.abs(reg.shift_mm - np.array(shift)).max() < 0.15
     assert abs(reg.rotation_deg - rotation) < 0.2
     assert abs(reg.scale / scale - 1) < 0.005
@@ -182,26 +192,26 @@ def test_register_refuses_another_character():
     with pytest.raises(
         TorchcalliError, match=r"registration failed: .*is this a scan of 思\?"
     ) as e:
-        where.register(_masks("我"), _masks("思"), SIZE, character="思")
+        register(_masks("我"), _masks("思"), SIZE, character="思")
     assert "\n" not in str(e.value)
 
 
 def test_register_refuses_a_transform_out_of_bounds(simulated):
-    m = where.similarity_matrix((6.0, 0.0), 0.0, 1.0, SIZE, P)
+    m = similarity_matrix((6.0, 0.0), 0.0, 1.0, SIZE, P)
     scan = cv2.warpAffine(simulated, m, (P, P))
-    reg = where.register(scan, simulated, SIZE)
+    reg = register(scan, simulated, SIZE)
     assert abs(reg.shift_mm[0] - 6.0) < 0.15
     with pytest.raises(TorchcalliError, match="max_shift_mm 4.*the simulated character"):
-        where.register(scan, simulated, SIZE, max_shift_mm=4.0)
+        register(scan, simulated, SIZE, max_shift_mm=4.0)
 
 
 def test_register_reports_ecc_failure(simulated, monkeypatch):
     def diverge(*args):
         raise cv2.error("The algorithm stopped before its convergence")
 
-    monkeypatch.setattr(where.cv2, "findTransformECC", diverge)
+    monkeypatch.setattr(registration.cv2, "findTransformECC", diverge)
     with pytest.raises(TorchcalliError, match="ECC alignment did not converge.*scan of 永"):
-        where.register(simulated, simulated, SIZE, character="永")
+        register(simulated, simulated, SIZE, character="永")
 
 
 @pytest.mark.parametrize(
@@ -216,28 +226,28 @@ def test_register_reports_ecc_failure(simulated, monkeypatch):
 )
 def test_register_checks_its_inputs(simulated, observed, message):
     with pytest.raises(TorchcalliError, match=message):
-        where.register(observed, simulated, SIZE)
+        register(observed, simulated, SIZE)
 
 
 def test_register_real_scan_of_si(realdata):
-    scan = where.load_scan(realdata / "scans" / "Si-opt-dynamic1.png")
-    sim = where.load_scan(realdata / "si_simulation" / "simu_opt_dynamicBrush.png")
+    scan = load_scan(realdata / "scans" / "Si-opt-dynamic1.png")
+    sim = load_scan(realdata / "si_simulation" / "simu_opt_dynamicBrush.png")
     assert scan.shape == sim.shape == (640, 640)
-    reg = where.register(scan, sim, SIZE, character="思")
+    reg = register(scan, sim, SIZE, character="思")
     assert reg.iou_after > reg.iou_before + 0.1
     assert reg.score > 0.75
     # measured: shift (-1.65, 1.23) mm, -0.12 deg, scale 0.972: IoU 0.54 -> 0.71
     assert np.hypot(*reg.shift_mm) < 4 and abs(reg.rotation_deg) < 2 and abs(reg.scale - 1) < 0.06
-    other = where.load_scan(realdata / "scans" / "Wo-opt-dynamic.png")
+    other = load_scan(realdata / "scans" / "Wo-opt-dynamic.png")
     with pytest.raises(TorchcalliError, match="is this a scan of 思"):
-        where.register(other, sim, SIZE, character="思")
+        register(other, sim, SIZE, character="思")
 
 
 # --------------------------------------------------------------------------- gap
 
 
 def test_gap_of_the_simulation_itself_is_nil(capsules, trajectories):
-    g = where.gap(stack(capsules), capsules, trajectories, SIZE)
+    g = gap(stack(capsules), capsules, trajectories, SIZE)
     json.dumps(g)
     ch = g["character"]
     assert ch["iou"] == 1.0 and ch["missing_mm2"] == 0 and ch["extra_mm2"] == 0
@@ -249,7 +259,7 @@ def test_gap_of_the_simulation_itself_is_nil(capsules, trajectories):
 
 def test_gap_of_a_dilation_is_extra_only(capsules, trajectories):
     dilated = np.stack([capsule(t[:, :2], 2.5) for t in trajectories])  # by 0.5 mm
-    g = where.gap(stack(dilated), capsules, trajectories, SIZE)
+    g = gap(stack(dilated), capsules, trajectories, SIZE)
     ch = g["character"]
     assert ch["missing_mm2"] == 0 and ch["extra_mm2"] > 0 and ch["unassigned_extra_mm2"] == 0
     assert ch["contour_mm"]["mean"] == pytest.approx(0.5, abs=0.05)
@@ -267,7 +277,7 @@ def test_gap_of_a_dilation_is_extra_only(capsules, trajectories):
 
 def test_gap_of_an_erosion_is_missing_only(capsules, trajectories):
     eroded = np.stack([capsule(t[:, :2], 1.5) for t in trajectories])
-    g = where.gap(stack(eroded), capsules, trajectories, SIZE)
+    g = gap(stack(eroded), capsules, trajectories, SIZE)
     ch = g["character"]
     assert ch["extra_mm2"] == 0 and ch["missing_mm2"] > 0
     assert ch["contour_mm"]["mean"] == pytest.approx(0.5, abs=0.05)
@@ -280,7 +290,7 @@ def test_gap_of_an_erosion_is_missing_only(capsules, trajectories):
 def test_ink_of_a_thinned_stroke_stays_on_that_stroke(capsules, trajectories):
     observed = capsules.copy()
     observed[1] = capsule(trajectories[1][:, :2], 1.3)
-    g = where.gap(stack(observed), capsules, trajectories, SIZE)
+    g = gap(stack(observed), capsules, trajectories, SIZE)
     line, arc, hook = g["strokes"]
     thin_area = 2 * 1.3 * 30 * math.pi + math.pi * 1.3**2
     assert arc["observed_ink_mm2"] == pytest.approx(thin_area, rel=0.02)
@@ -296,7 +306,7 @@ def test_extra_ink_goes_to_the_nearest_stroke_or_nowhere(capsules, trajectories)
     blob = np.zeros((P, P))
     cv2.circle(blob, (round(50 / MM), round(28.5 / MM)), 2, 1.0, -1)  # 1.5 mm below the line
     cv2.circle(blob, (round(60 / MM), round(45 / MM)), 3, 1.0, -1)  # far from every stroke
-    g = where.gap(np.maximum(observed, blob), capsules, trajectories, SIZE)
+    g = gap(np.maximum(observed, blob), capsules, trajectories, SIZE)
     line, arc, hook = g["strokes"]
     assert line["extra_mm2"] > 0 and arc["extra_mm2"] == 0 and hook["extra_mm2"] == 0
     assert line["parts"]["body"]["extra_mm2"] == line["extra_mm2"]
@@ -309,7 +319,7 @@ def test_ink_removed_at_a_stroke_end_is_missing_in_end_only(capsules, trajectori
     observed = capsules.copy()
     x = (np.arange(P) + 0.5) * MM
     observed[0][:, x > 93] = 0  # the line runs x = 20 -> 100 mm: its last 9 %
-    g = where.gap(stack(observed), capsules, trajectories, SIZE)
+    g = gap(stack(observed), capsules, trajectories, SIZE)
     parts = g["strokes"][0]["parts"]
     assert parts["end"]["missing_mm2"] > 15
     assert parts["start"]["missing_mm2"] == parts["body"]["missing_mm2"] == 0
@@ -320,7 +330,7 @@ def test_ink_removed_at_a_stroke_end_is_missing_in_end_only(capsules, trajectori
 
 
 def test_parts_follow_arc_length_and_turns(capsules, trajectories):
-    g = where.gap(stack(capsules), capsules, trajectories, SIZE)
+    g = gap(stack(capsules), capsules, trajectories, SIZE)
     line, arc, hook = g["strokes"]
     assert line["length_mm"] == pytest.approx(80.0, abs=0.01)
     assert line["parts"]["start"]["length_mm"] == pytest.approx(12.0, abs=0.5)
@@ -334,7 +344,7 @@ def test_parts_follow_arc_length_and_turns(capsules, trajectories):
 
 
 def test_width_profile_of_a_capsule_is_its_width(capsules, trajectories):
-    g = where.gap(stack(capsules), capsules, trajectories, SIZE, width_samples=16)
+    g = gap(stack(capsules), capsules, trajectories, SIZE, width_samples=16)
     line, arc, _ = (row["width"] for row in g["strokes"])
     assert len(arc["simulated_mm"]) == 16
     np.testing.assert_allclose(arc["simulated_mm"], 4.0, atol=0.01)
@@ -356,7 +366,7 @@ def test_width_profile_of_a_disc_brush_stroke_is_its_diameter():
     canvas = Canvas(SIZE, pixels)
     ink = tc.simulate([line], brush=config, canvas=canvas).numpy().astype(np.float64)
     width = 2 * float(SimpleBrush(config).radius(torch.tensor(z)))
-    g = where.gap(ink[0], ink, line[None].numpy(), SIZE)
+    g = gap(ink[0], ink, line[None].numpy(), SIZE)
     np.testing.assert_allclose(g["strokes"][0]["width"]["simulated_mm"], width, atol=0.1)
     np.testing.assert_allclose(g["strokes"][0]["width"]["observed_mm"], width, atol=0.1)
 
@@ -380,7 +390,7 @@ def test_gap_checks_its_inputs(capsules, trajectories, change, message):
     }
     args.update(change)
     with pytest.raises(TorchcalliError, match=message):
-        where.gap(**args)
+        gap(**args)
 
 
 # --------------------------------------------------------------------------- pictures
@@ -391,25 +401,90 @@ def test_overlay_map_colours_extra_green_and_missing_red(capsules):
     observed = sim.copy()
     observed[capsules[1] > 0.5] = 0.0  # the arc was not written
     observed[200:210, 10:20] = 1.0  # a blot
-    img = where.overlay_map(observed, sim)
+    img = overlay_map(observed, sim)
     assert img.shape == (P, P, 3) and img.dtype == np.uint8
     assert tuple(img[205, 15]) == (0, 170, 0)  # green: observed, not simulated
     v, u = np.argwhere(capsules[1] > 0.9)[0]
     assert tuple(img[v, u]) == (0, 0, 220)  # red: simulated, not observed
 
 
-def test_charts_draw_every_stroke(capsules, trajectories):
+@pytest.fixture(scope="module")
+def thinned_gap(capsules, trajectories) -> dict:
+    """The gap of the three strokes with the arc (stroke 2) written thinner."""
     observed = capsules.copy()
     observed[1] = capsule(trajectories[1][:, :2], 1.3)
-    g = where.gap(stack(observed), capsules, trajectories, SIZE)
-    chart = where.stroke_error_chart(g)
-    assert chart.ndim == 3 and chart.dtype == np.uint8
-    red = np.all(chart == (0, 0, 220), axis=-1)
-    assert red.sum() > 100  # the thinned arc's bar
-    widths = where.width_chart(g)
-    assert widths.ndim == 3 and widths.dtype == np.uint8 and (widths < 255).any()
+    return gap(stack(observed), capsules, trajectories, SIZE)
+
+
+def _near(img: np.ndarray, bgr: tuple[int, int, int], tol: int = 40) -> np.ndarray:
+    return np.abs(img.astype(int) - bgr).max(axis=-1) <= tol
+
+
+def test_stroke_error_chart_numbers_strokes_from_1(thinned_gap, tmp_path):
+    g = thinned_gap
+    assert [row["index"] for row in g["strokes"]] == [0, 1, 2]  # gap counts from 0 ...
+    (ax,) = stroke_error_figure(g).axes
+    # ... the report's tables and the chart from 1
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["1", "2", "3"]
+    np.testing.assert_allclose(ax.get_xticks(), [0, 1, 2])
+    missing, extra = ax.patches[:3], ax.patches[3:]  # a bar pair centred on each label
+    np.testing.assert_allclose([b.get_x() + b.get_width() / 2 for b in missing], [-0.2, 0.8, 1.8])
+    np.testing.assert_allclose([b.get_x() + b.get_width() / 2 for b in extra], [0.2, 1.2, 2.2])
+    assert [b.get_height() for b in missing] == pytest.approx(
+        [r["missing_mm2"] for r in g["strokes"]]
+    )
+    assert ax.get_xlabel() == "stroke" and "mm²" in ax.get_ylabel()
+
+    chart = stroke_error_chart(g)
+    assert chart.shape == (320, 260, 3) and chart.dtype == np.uint8  # BGR, as cv2 writes it
+    assert stroke_error_chart(g, height=200).shape == (200, 260, 3)
+    many = {"strokes": [dict(r, index=i) for i, r in enumerate(g["strokes"] * 3)]}
+    assert stroke_error_chart(many).shape == (320, 72 + 44 * 9, 3)  # 44 px a stroke
+    red = np.all(chart == (0, 0, 220), axis=-1)  # the overlay's red, BGR
+    assert red.sum() > 2000  # the thinned arc's missing bar (and the legend's swatch)
+    cols = np.nonzero(red.any(axis=0))[0]
+    assert 0.4 * 260 < cols.mean() < 0.7 * 260  # above the middle label, "2"
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["missing", "extra"]
+    assert (chart < 128).all(axis=-1).sum() > 300  # dark text: labels, ticks, title
+    path = tmp_path / "strokes.png"
+    assert cv2.imwrite(str(path), chart)
+    np.testing.assert_array_equal(cv2.imread(str(path)), chart)
     with pytest.raises(TorchcalliError, match="gap"):
-        where.stroke_error_chart({"character": {}})
+        stroke_error_chart({"character": {}})
+    with pytest.raises(TorchcalliError, match="height"):
+        stroke_error_chart(g, height=100)
+
+
+def test_width_chart_titles_each_panel_from_stroke_1(thinned_gap, tmp_path):
+    g = thinned_gap
+    fig = width_figure(g)
+    titles = [ax.get_title(loc="left") for ax in fig.axes]
+    assert [t.split("   ")[0] for t in titles] == ["stroke 1", "stroke 2", "stroke 3"]
+    assert titles[1].endswith("obs/sim 0.65")  # the arc, 2.6 mm wide of 4 mm
+    for ax, row in zip(fig.axes, g["strokes"], strict=True):
+        observed, simulated = ax.get_lines()
+        np.testing.assert_allclose(simulated.get_xdata(), row["width"]["arc_mm"])
+        np.testing.assert_allclose(observed.get_ydata(), row["width"]["observed_mm"])
+        assert ax.get_xlim() == pytest.approx((0.0, row["length_mm"]))
+        assert [t.get_text() for t in ax.get_xticklabels()][0] == "0"
+
+    chart = width_chart(g)
+    assert chart.shape == (24 + 140, 3 * 240, 3) and chart.dtype == np.uint8
+    # each stroke's panel shows its simulated (blue) and observed (green) profile
+    for k in range(3):
+        panel = chart[24:, k * 240 : (k + 1) * 240]
+        assert _near(panel, (200, 120, 0)).sum() > 100, k
+        assert _near(panel, (0, 170, 0)).sum() > 100, k
+    five = {"strokes": [dict(r, index=i) for i, r in enumerate(g["strokes"] + g["strokes"][:2])]}
+    assert width_chart(five).shape == (24 + 2 * 140, 4 * 240, 3)  # four to a row
+    titles = [ax.get_title(loc="left").split("   ")[0] for ax in width_figure(five).axes]
+    assert titles == [f"stroke {k}" for k in range(1, 6)]
+    assert width_chart(g, panel=(150, 97)).shape == (24 + 97, 3 * 150, 3)
+    path = tmp_path / "widths.png"
+    assert cv2.imwrite(str(path), chart)
+    np.testing.assert_array_equal(cv2.imread(str(path)), chart)
+    with pytest.raises(TorchcalliError, match="panel"):
+        width_chart(g, panel=(100, 60))
 
 
 def test_sample_reads_the_ink_field_at_the_new_pixel_centres():
@@ -427,7 +502,7 @@ def test_sample_reads_the_ink_field_at_the_new_pixel_centres():
     fine, coarse = (
         simulate([line], brush, Canvas(size_mm=SIZE, pixels=n))[0].numpy() for n in (512, 128)
     )
-    sampled, averaged = where.sample(fine, 128), where.resample(fine, 128)
+    sampled, averaged = sample(fine, 128), resample(fine, 128)
     assert sampled.shape == (128, 128) and 0.0 <= sampled.min() and sampled.max() <= 1.0
     err_sampled = float(((sampled - coarse) ** 2).sum())
     err_averaged = float(((averaged - coarse) ** 2).sum())
@@ -435,5 +510,5 @@ def test_sample_reads_the_ink_field_at_the_new_pixel_centres():
     # a linear ramp is read exactly at the centres
     ramp = np.tile(np.linspace(0.0, 1.0, 512), (512, 1))
     centres = ((np.arange(128) + 0.5) * 4 - 0.5) / 511
-    np.testing.assert_allclose(where.sample(ramp, 128)[0], centres, atol=1e-6)
-    assert where.sample(coarse, 128) is coarse
+    np.testing.assert_allclose(sample(ramp, 128)[0], centres, atol=1e-6)
+    assert sample(coarse, 128) is coarse

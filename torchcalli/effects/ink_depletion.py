@@ -19,7 +19,7 @@ from dataclasses import replace
 import torch
 import torch.nn.functional as F
 
-from torchcalli.sim2real.catalog import Effect, Marks, Param, Written, register
+from torchcalli.effects import Effect, Marks, Param, Written, catalogued
 
 #: Width of the onset's knee, mm^2.
 KNEE_MM2 = 5.0
@@ -27,7 +27,7 @@ KNEE_MM2 = 5.0
 WIDTH_MM = 5.0
 
 
-@register
+@catalogued
 class InkDepletion(Effect):
     name = "ink_depletion"
     stage = "footprint"

@@ -3,7 +3,7 @@
 A real brush leaves the paper before the planned lift is over (the hairs spring
 back, the tip runs dry): the marks of the last ``shortfall_mm`` of the stroke's
 path (xy arc length back from its last touching mark) paint nothing, fading out
-over :data:`~torchcalli.sim2real.catalog.touch_down.KNEE_MM`.
+over :data:`~torchcalli.effects.touch_down.KNEE_MM`.
 """
 
 from __future__ import annotations
@@ -12,11 +12,11 @@ from dataclasses import replace
 
 import torch
 
-from torchcalli.sim2real.catalog import Effect, Param, Written, register
-from torchcalli.sim2real.catalog.touch_down import KNEE_MM, contact_arc, ramp
+from torchcalli.effects import Effect, Param, Written, catalogued
+from torchcalli.effects.touch_down import KNEE_MM, contact_arc, ramp
 
 
-@register
+@catalogued
 class Lift(Effect):
     name = "lift"
     stage = "footprint"

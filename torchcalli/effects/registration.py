@@ -3,7 +3,7 @@
 The sheet was placed, or the scan cropped, off by a small similarity transform:
 the page appears at q = c + s R (p - c) + t (c the box centre, rotation
 counter-clockwise as seen on the image), the convention of the twin's scanner
-and of :func:`torchcalli.sim2real.where.register`. The writing is unaffected, so
+and of :func:`torchcalli.sim2real.registration.register`. The writing is unaffected, so
 the optimiser has nothing to compensate.
 """
 
@@ -14,10 +14,10 @@ import math
 import torch
 import torch.nn.functional as F
 
-from torchcalli.sim2real.catalog import Effect, Param, register
+from torchcalli.effects import Effect, Param, catalogued
 
 
-@register
+@catalogued
 class Registration(Effect):
     name = "registration"
     stage = "image"

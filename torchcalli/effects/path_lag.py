@@ -17,9 +17,9 @@ import math
 
 import torch
 
+from torchcalli.effects import Effect, Param, Written, catalogued
+from torchcalli.effects.tracking_lag import STEP_S, interp_path
 from torchcalli.schedule import sample_times
-from torchcalli.sim2real.catalog import Effect, Param, Written, register
-from torchcalli.sim2real.catalog.tracking_lag import STEP_S, interp_path
 
 
 def _stage(u: torch.Tensor, tau: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
@@ -56,7 +56,7 @@ def executed(points: torch.Tensor, theta: torch.Tensor, written: Written) -> tor
     return share * path + (1 - share) * points
 
 
-@register
+@catalogued
 class PathLag(Effect):
     name = "path_lag"
     stage = "points"

@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import torch
 
-from torchcalli.sim2real.catalog import Effect, Param, Written, register
+from torchcalli.effects import Effect, Param, Written, catalogued
 
 
 def _lag(values, k):
@@ -24,7 +24,7 @@ def _lag(values, k):
     return torch.stack(out, dim=1)
 
 
-@register
+@catalogued
 class BrushResponse(Effect):
     name = "brush_response"
     stage = "footprint"

@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import torch
 
-from torchcalli.sim2real.catalog import Effect, Param, Written, register
+from torchcalli.effects import Effect, Param, Written, catalogued
 
 #: A step this long in the paper plane counts as motion, mm (shorter ones fade the shift).
 MOVING_MM = 0.05
@@ -31,7 +31,7 @@ def motion_direction(points: torch.Tensor) -> torch.Tensor:
     return step / (length + MOVING_MM)
 
 
-@register
+@catalogued
 class MarkShift(Effect):
     name = "mark_shift"
     stage = "footprint"

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import torch
 
-from torchcalli.sim2real.catalog import Effect, Param, Written, register
+from torchcalli.effects import Effect, Param, Written, catalogued
 
 
-@register
+@catalogued
 class HeightOffset(Effect):
     name = "height_offset"
     stage = "points"

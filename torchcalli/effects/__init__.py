@@ -11,7 +11,7 @@ An effect acts at one stage of the model's writing of a character:
 ``image`` effects the ink on the page or its scan (``paper_bleed``, ``registration``). Each
 has a few parameters with an identity value (no effect), a value to start a fit
 from and box bounds. A new effect is one new module here that subclasses
-:class:`Effect` and calls :func:`register`; the diagnosis fits every registered
+:class:`Effect` and calls :func:`catalogued`; the diagnosis fits every catalogued
 effect and :class:`EffectBrush` plugs the fitted ones into the optimiser.
 
 Parameters arrive batched: ``theta`` (N, k), one row per stroke problem (N = B S
@@ -44,7 +44,7 @@ __all__ = [
     "fitted_effects",
     "get",
     "load_effects",
-    "register",
+    "catalogued",
     "save_effects",
 ]
 
@@ -171,7 +171,7 @@ _MODULES = (
 )
 
 
-def register(effect_cls: type[Effect]) -> type[Effect]:
+def catalogued(effect_cls: type[Effect]) -> type[Effect]:
     """Class decorator: put an effect into the catalog."""
     effect = effect_cls()
     if effect.stage not in STAGES:
@@ -181,7 +181,7 @@ def register(effect_cls: type[Effect]) -> type[Effect]:
 
 
 for _m in _MODULES:
-    importlib.import_module(f"torchcalli.sim2real.catalog.{_m}")
+    importlib.import_module(f"torchcalli.effects.{_m}")
 
 
 def get(name: str) -> Effect:
