@@ -817,6 +817,58 @@ def test_effect_brush_jacobian_equals_finite_differences(brush, effects):
         torch.testing.assert_close(column, fd, atol=1e-6, rtol=0)
 
 
+class _Opaque:
+    """A brush that writes no tangents of its own: render_jacobian takes torch.func.jvp."""
+
+    def __init__(self, brush):
+        self.brush, self.kind = brush, brush.kind
+
+    def initial_state(self, points):
+        return self.brush.initial_state(points)
+
+    def footprints(self, points, init_state=None):
+        return self.brush.footprints(points, init_state)
+
+
+@pytest.mark.parametrize("inner_tangents", [True, False])
+def test_effect_brush_fast_jacobian_equals_forward_mode(brush, inner_tangents, monkeypatch):
+    """Planning with points and footprint effects keeps the brush's own tangents (counted),
+    and gives the Jacobian forward mode through the whole composition gives."""
+    canvas = Canvas(size_mm=30.0, pixels=24)
+    batch = OrderBatch.build([3, 4], 16, dtype=F64)
+    nodes = torch.zeros(2, 3, 5, dtype=F64)
+    for b, n in enumerate([3, 4]):
+        tau = (1 - torch.cos(math.pi * torch.arange(n + 1, dtype=F64) / n)) / 2
+        nodes[b, 0, : n + 1] = 5 + 18 * tau
+        nodes[b, 1, : n + 1] = 8 + 10 * tau**2 + 3 * b
+        nodes[b, 2, : n + 1] = 2.0 + 0.6 * torch.sin(3 * tau)
+    effects = {
+        "height_offset": {"height_mm": 0.3, "tilt_x": 1.0},
+        "path_lag": {"time_s": 0.05, "delay_s": 0.02},
+        "width_scale": {"scale": 1.1, "offset_mm": 0.4},
+        "touch_down": {"distance_mm": 2.0, "ramp_mm": 3.0},
+        "mark_shift": {"along_mm": 0.7},
+    }
+    inner = brush if inner_tangents else _Opaque(brush)
+    planned = EffectBrush(
+        inner, [(get(k), values(k, **v)) for k, v in effects.items()], SPEED, 30.0
+    )
+    calls = []
+    if inner_tangents:
+        own = type(brush).footprint_tangents
+        monkeypatch.setattr(
+            type(brush),
+            "footprint_tangents",
+            lambda self, *a, **k: calls.append(1) or own(self, *a, **k),
+        )
+    images, jac = render_jacobian(nodes, batch, planned, canvas)
+    ref_images, ref_jac = render_jacobian(nodes, batch, _Opaque(planned), canvas)
+    assert len(calls) == (1 if inner_tangents else 0)
+    torch.testing.assert_close(images, ref_images, atol=1e-12, rtol=0)
+    torch.testing.assert_close(jac, ref_jac, atol=1e-10, rtol=0)
+    assert float(jac.abs().max()) > 0.2
+
+
 # --------------------------------------------------------------------------- effects.yaml
 
 

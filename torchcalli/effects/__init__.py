@@ -288,20 +288,70 @@ class EffectBrush:
     def initial_state(self, points: Tensor) -> Tensor:
         return self.brush.initial_state(points)
 
-    def footprints(self, points: Tensor, init_state: Tensor | None = None):
-        n = points.shape[0]
-        zero = torch.zeros(n, dtype=points.dtype, device=points.device)
-        written = Written(self.speed_mm_s, zero, self.size_mm, self.lift_speed_mm_s, self.robot)
+    def _written(self, points: Tensor) -> Written:
+        zero = torch.zeros(points.shape[0], dtype=points.dtype, device=points.device)
+        return Written(self.speed_mm_s, zero, self.size_mm, self.lift_speed_mm_s, self.robot)
 
-        def rows(values: Tensor) -> Tensor:
-            return values.to(points)[None].expand(n, -1)
-
-        executed = points
+    def _executed(self, points: Tensor, written: Written) -> Tensor:
+        """The handle path the ``points`` effects make of the commanded one."""
         for effect, values in self.effects:
             if effect.stage == "points":
-                executed = effect.points(executed, rows(values), written)
-        fp, states = self.brush.footprints(executed, init_state)
+                theta = values.to(points)[None].expand(points.shape[0], -1)
+                points = effect.points(points, theta, written)
+        return points
+
+    def _laid(self, fp: Footprint, executed: Tensor, written: Written) -> Footprint:
+        """The marks the ``footprint`` effects make of the brush's."""
         for effect, values in self.effects:
             if effect.stage == "footprint":
-                fp = effect.footprint(fp, executed, rows(values), written)
-        return fp, states
+                theta = values.to(executed)[None].expand(executed.shape[0], -1)
+                fp = effect.footprint(fp, executed, theta, written)
+        return fp
+
+    def footprints(self, points: Tensor, init_state: Tensor | None = None):
+        written = self._written(points)
+        executed = self._executed(points, written)
+        fp, states = self.brush.footprints(executed, init_state)
+        return self._laid(fp, executed, written), states
+
+    def footprint_tangents(
+        self, points: Tensor, tangents: Tensor, init_state: Tensor | None = None
+    ) -> tuple[Footprint, Footprint]:
+        """The marks and their derivative along each of ``tangents`` (T, N, M, 3): the
+        effects by forward mode, the brush by its own tangents where it writes them out
+        (the dynamic brush), so planning with effects keeps the fast Jacobian."""
+        from torch.func import jvp, vmap
+
+        written = self._written(points)
+        fields = ("root", "direction", "width", "length")
+
+        def along(fn, primals, tangents_t):  # fn's value and its tangents, T at once
+            return vmap(lambda *t: jvp(fn, primals, t), out_dims=(None, 0))(*tangents_t)
+
+        if not hasattr(self.brush, "footprint_tangents"):
+            shape = []
+
+            def marks_of(p: Tensor):
+                fp = self.footprints(p, init_state)[0]
+                shape.append(fp.shape)
+                return tuple(getattr(fp, f) for f in fields)
+
+            value, tangent = along(marks_of, (points,), (tangents,))
+            return Footprint(shape[0], *value), Footprint(shape[0], *tangent)
+        if any(e.stage == "points" for e, _ in self.effects):
+            executed, d_executed = along(
+                lambda p: self._executed(p, written), (points,), (tangents,)
+            )
+        else:
+            executed, d_executed = points, tangents
+        fp, dfp = self.brush.footprint_tangents(executed, d_executed, init_state)
+        if not any(e.stage == "footprint" for e, _ in self.effects):
+            return fp, dfp
+
+        def laid(root: Tensor, direction: Tensor, width: Tensor, length: Tensor, p: Tensor):
+            out = self._laid(Footprint(fp.shape, root, direction, width, length), p, written)
+            return tuple(getattr(out, f) for f in fields)
+
+        primals = (*(getattr(fp, f) for f in fields), executed)
+        value, tangent = along(laid, primals, (*(getattr(dfp, f) for f in fields), d_executed))
+        return Footprint(fp.shape, *value), Footprint(fp.shape, *tangent)
