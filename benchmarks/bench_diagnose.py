@@ -21,7 +21,7 @@ from common import load_average, machine, peak_rss_mib  # benchmarks/ is on sys.
 from torchcalli.config import AppConfig
 from torchcalli.optimize import optimize_character
 from torchcalli.pipeline import load_run
-from torchcalli.sim2real.run import diagnose, observed_ink
+from torchcalli.sim2real.diagnose import diagnose, observed_ink
 from torchcalli.twin import TwinConfig, write_twin
 
 

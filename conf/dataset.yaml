@@ -1,5 +1,5 @@
 # python scripts/dataset.py out=DIR chars=embedded
-# Every key of the main job (conf/config.yaml) applies, plus out, chars, batch_size,
+# The main job's solve settings (config.SolveConfig) apply, plus out, chars, batch_size,
 # shard_size, progress and ray.*: the schema, torchcalli.jobs.DatasetJobConfig,
 # holds each with its default and meaning.
 defaults:

@@ -10,31 +10,21 @@ Writes ``DIR/shard-NNNNN.safetensors`` (whole, atomically), ``DIR/index.jsonl``
 ``DIR/settings.json``. Run again with the same settings, it resumes: finished
 characters are not redone, but a shard that is missing or damaged (its sha256 is in
 the index) is. While it runs it holds ``DIR/job.lock``: a second job on DIR is
-refused. Every key of ``conf/config.yaml`` applies
+refused. Every solve setting of ``conf/config.yaml`` applies
 (``solver.max_iters=20``, ``brush=simple``). Read it with
 :class:`torchcalli.data.TrajectoryDataset`. A user error prints one line, exit 2.
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
 from torchcalli.jobs import DatasetJobConfig
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
-# the main job's keys that mean nothing here (the schema inherits them): refused, not ignored
-for arg in sys.argv[1:]:
-    key = arg.lstrip("+").split("=", 1)[0]
-    if key in ("char", "tensorboard") or key.split(".")[0] in ("robot", "sim2real"):
-        hint = " (the characters are chars=...)" if key == "char" else ""
-        print(
-            f"error: {key} is a setting of scripts/optimize.py, not of this job{hint}",
-            file=sys.stderr,
-        )
-        sys.exit(2)
-prepare_argv(("out", "chars", "data.source"), conf_dir=CONF, schema=DatasetJobConfig)
+ELSEWHERE = {"char": "a setting of scripts/optimize.py: the characters are chars=..."}
+prepare_argv(("out", "chars", "data.source"), CONF, DatasetJobConfig, ELSEWHERE)
 quiet_hydra()  # this job writes only into out: no Hydra run folder, no log file
 
 import hydra

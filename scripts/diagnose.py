@@ -67,7 +67,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_dir, check_output_dir
 from torchcalli.jobs import read_job, store_configs
-from torchcalli.sim2real.diagnose import DiagnoseConfig
+from torchcalli.sim2real.fit import DiagnoseConfig
 from torchcalli.sim2real.report import DIAGNOSIS
 
 #: The output kind of the second form's folder: a recovered run and its diagnosis.
@@ -136,8 +136,8 @@ def main(cfg: DictConfig) -> None:
 def single(cfg: DictConfig, settings: DiagnoseConfig, scan: Path, given: list | None) -> None:
     """One scan: today's diagnosis folder, with its decomposition."""
     from torchcalli.sim2real.decompose import decompose, register_scans
+    from torchcalli.sim2real.diagnose import diagnose, simulated_ink
     from torchcalli.sim2real.report import write_diagnosis
-    from torchcalli.sim2real.run import diagnose, simulated_ink
     from torchcalli.sim2real.scan import load_scan, resample
 
     key = "out_dir" if cfg.out_dir else "the default out_dir"
@@ -161,7 +161,7 @@ def single(cfg: DictConfig, settings: DiagnoseConfig, scan: Path, given: list | 
         reference = simulated_ink(result, app)[1]
     else:
         from torchcalli.config import AppConfig
-        from torchcalli.sim2real.run import recover_trajectory
+        from torchcalli.sim2real.diagnose import recover_trajectory
 
         simulated = load_scan(_path(cfg.simulated, "simulated"))
         app = AppConfig(char=character.char, tensorboard=False)
@@ -221,8 +221,8 @@ def entries_multi(
     import time
 
     from torchcalli.sim2real.decompose import prepare
+    from torchcalli.sim2real.diagnose import diagnose
     from torchcalli.sim2real.report import write_decomposition
-    from torchcalli.sim2real.run import diagnose
 
     t0 = time.perf_counter()
     key = "out_dir" if cfg.out_dir else "the default out_dir"

@@ -25,7 +25,7 @@ from torchcalli.data.build import (
     INDEX,
     LOCK,
     SETTINGS,
-    optimise_batch,
+    optimize_batch,
     read_index,
     resolve_chars,
 )
@@ -143,7 +143,7 @@ def test_a_character_that_fails_is_recorded_and_the_others_go_on(tmp_path):
         '{"strokes": ["M 0 0 L 1e400 0 Z"], "medians": [[[0, 0], [1, 1]]]}'
     )
     cfg = to_app_config({**SHORT, "data": {"source": str(src)}})
-    got = optimise_batch(["一", "二"], cfg)
+    got = optimize_batch(["一", "二"], cfg)
     assert got[0]["row"]["status"] == "ok" and got[0]["tensors"]
     assert got[1]["row"]["status"] == "failed" and not got[1]["tensors"]
     assert "outside the glyph box" in got[1]["row"]["reason"]
@@ -172,7 +172,8 @@ def test_chars_forms(tmp_path, monkeypatch):
         (["chars=一", "ray.address=127.0.0.1:1"], "does not answer"),
         (["chars=/nonexistent/chars.txt"], "does not exist"),
         (["chars=一", "batch_size=0"], "batch_size = 0 is out of range: use [1, 1024]"),
-        (["char=思"], "char is a setting of scripts/optimize.py, not of this job (the characters"),
+        (["char=思"], "unknown setting char (a setting of scripts/optimize.py: the characters"),
+        (["robot.enabled=true"], "unknown setting robot: the top level has"),
     ],
 )
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, needle):

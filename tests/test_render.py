@@ -276,7 +276,7 @@ def test_zero_width_paints_nothing_with_zero_gradient(shape):
 def test_config_from_mapping_and_errors():
     assert as_splat_config(None) == SplatConfig()
     assert as_splat_config(OmegaConf.create({"sharpness": 3.0})).sharpness == 3.0
-    with pytest.raises(TorchcalliError, match="unknown splat config key"):
+    with pytest.raises(TorchcalliError, match="bad splat config: Key .sharpnes. not in"):
         as_splat_config({"sharpnes": 3.0})
     with pytest.raises(TorchcalliError, match="teardrop_splats"):
         as_splat_config(SplatConfig(teardrop_splats=1))

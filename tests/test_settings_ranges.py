@@ -28,7 +28,7 @@ from torchcalli.effects import load_effects
 from torchcalli.errors import TorchcalliError
 from torchcalli.jobs import DatasetJobConfig, RobotJobConfig, SimulateConfig
 from torchcalli.optimize import setup
-from torchcalli.sim2real.diagnose import DiagnoseConfig
+from torchcalli.sim2real.fit import DiagnoseConfig
 from torchcalli.sim2real.validate import ValidateConfig
 from torchcalli.twin import TwinConfig
 from torchcalli.twin.arm import ArmConfig, validate

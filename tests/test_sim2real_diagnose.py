@@ -20,9 +20,9 @@ from torchcalli.effects import CATALOG, get, save_effects
 from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
 from torchcalli.optimize import initial_result, optimize_loaded, setup
-from torchcalli.sim2real.diagnose import DiagnoseConfig
+from torchcalli.sim2real.diagnose import diagnose, given_gap, observed_ink
+from torchcalli.sim2real.fit import DiagnoseConfig
 from torchcalli.sim2real.model import Layout, Scene, render
-from torchcalli.sim2real.run import diagnose, given_gap, observed_ink
 from torchcalli.sim2real.validate import _reference_iou
 from torchcalli.simulate import as_brush
 from torchcalli.twin import TwinConfig, write_twin
@@ -128,7 +128,7 @@ def test_an_added_effect_must_beat_the_chosen_ones_fitted_further(monkeypatch):
     that refit closes most of what the first round left, an effect that only beats
     the shorter fit is not added (笔's arm, validation seed 10: a thinning bleed
     took the credit for tracking_lag's longer fit)."""
-    from torchcalli.sim2real import diagnose as diagnose_module
+    from torchcalli.sim2real import fit as fit_module
 
     heldout_after = {  # held-out gap after each hypothesis (before: 100)
         ("tracking_lag",): [30.0, 12.0],  # the first fit, then the one that goes on
@@ -143,15 +143,15 @@ def test_an_added_effect_must_beat_the_chosen_ones_fitted_further(monkeypatch):
         for h in hypotheses:
             after = heldout_after[h].pop(0)
             k = sum(len(CATALOG[n].params) for n in h)
-            fits.append(diagnose_module.Fit(h, {}, 100.0, after, 0.9, k, {n: None for n in h}))
+            fits.append(fit_module.Fit(h, {}, 100.0, after, 0.9, k, {n: None for n in h}))
         return fits
 
-    monkeypatch.setattr(diagnose_module, "fit_hypotheses", fake_fit)
+    monkeypatch.setattr(fit_module, "fit_hypotheses", fake_fit)
     regions = torch.zeros(4, 8, 8, dtype=torch.bool)
     for s in range(4):
         regions[s, 2 * s : 2 * s + 2] = True
     cfg = DiagnoseConfig(candidates=["tracking_lag", "paper_bleed"])
-    out = diagnose_module.select_effects(None, torch.zeros(8, 8), regions, 0.8, cfg)
+    out = fit_module.select_effects(None, torch.zeros(8, 8), regions, 0.8, cfg)
     assert calls[1] == [("tracking_lag",), ("tracking_lag", "paper_bleed")]
     # against the first fit (30) the bleed would gain 67 %; against the refit (12), 17 %
     assert out["verdict"] == {"primary": "tracking_lag", "effects": ["tracking_lag"]}
@@ -163,22 +163,22 @@ def test_an_added_effect_must_beat_the_chosen_ones_fitted_further(monkeypatch):
 def test_small_effects_add_up_to_a_verdict(monkeypatch, min_gain, verdict):
     """Two effects each under min_shrink (15 %, 12 % held out) that together shrink the
     held-out gap by 25 %: a verdict when min_gain lets the second in, else unexplained."""
-    from torchcalli.sim2real import diagnose as diagnose_module
+    from torchcalli.sim2real import fit as fit_module
 
     heldout_after = {("mark_shift",): 85.0, ("lift",): 88.0, ("mark_shift", "lift"): 75.0}
 
     def fake_fit(scene, observed, hypotheses, folds, cfg, warm=None):
         return [
-            diagnose_module.Fit(h, {}, 100.0, heldout_after[h], 0.9, len(h), {n: None for n in h})
+            fit_module.Fit(h, {}, 100.0, heldout_after[h], 0.9, len(h), {n: None for n in h})
             for h in hypotheses
         ]
 
-    monkeypatch.setattr(diagnose_module, "fit_hypotheses", fake_fit)
+    monkeypatch.setattr(fit_module, "fit_hypotheses", fake_fit)
     regions = torch.zeros(4, 8, 8, dtype=torch.bool)
     for s in range(4):
         regions[s, 2 * s : 2 * s + 2] = True
     cfg = DiagnoseConfig(candidates=["mark_shift", "lift"], min_gain=min_gain)
-    out = diagnose_module.select_effects(None, torch.zeros(8, 8), regions, 0.8, cfg)
+    out = fit_module.select_effects(None, torch.zeros(8, 8), regions, 0.8, cfg)
     assert out["verdict"]["effects"] == verdict
     assert out["verdict"]["primary"] == (verdict[0] if verdict else "unexplained")
     assert (out["chosen"] is None) == (not verdict)

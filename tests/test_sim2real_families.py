@@ -17,8 +17,8 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.lm import LMConfig
 from torchcalli.optimize import optimize_loaded, setup
 from torchcalli.sim2real import families
-from torchcalli.sim2real.diagnose import NONE, DiagnoseConfig
-from torchcalli.sim2real.run import diagnose, observed_ink
+from torchcalli.sim2real.diagnose import diagnose, observed_ink
+from torchcalli.sim2real.fit import NONE, DiagnoseConfig
 from torchcalli.sim2real.validate import CONFIDENT, ValidateConfig, summarise
 from torchcalli.simulate import as_brush
 

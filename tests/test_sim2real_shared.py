@@ -13,8 +13,8 @@ from tests.test_sim2real_diagnose import app, script
 from torchcalli.chars import load_character
 from torchcalli.errors import TorchcalliError
 from torchcalli.optimize import initial_result, setup
-from torchcalli.sim2real.diagnose import DiagnoseConfig
-from torchcalli.sim2real.run import diagnose, given_gap, observed_ink
+from torchcalli.sim2real.diagnose import diagnose, given_gap, observed_ink
+from torchcalli.sim2real.fit import DiagnoseConfig
 from torchcalli.sim2real.shared import fit_shared
 from torchcalli.twin import write_twin
 

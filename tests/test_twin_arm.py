@@ -12,6 +12,7 @@ import torch
 
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.config import MotionConfig, RobotConfig
+from torchcalli.robot.dynamics import SimulatedArm
 from torchcalli.robot.export import plan_character
 from torchcalli.robot.ik import JointTrajectory
 from torchcalli.robot.program import APPROACH, LIFT, WRITE, Program, paper_pose
@@ -248,9 +249,9 @@ def test_pd_law_equals_pybullets_pd_control():
     cfg = ArmConfig(gravity=False, gravity_compensation=False)
     run = execute(traj, model, pose, cfg)
 
-    arm = arm_module._Arm(model)
+    arm = SimulatedArm(model)
     try:
-        arm.setup(traj.q[0].numpy(), cfg)
+        arm.setup(traj.q[0].numpy(), cfg.step_hz, cfg.gravity, cfg.torque_limit_scale)
         t, q = traj.t.numpy(), traj.q.numpy()
         steps = int(t[-1] * cfg.step_hz) + 2
         q_d, dq_d = arm_module._commands(t, q, np.arange(steps) * (1.0 / cfg.step_hz))

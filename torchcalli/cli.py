@@ -10,7 +10,7 @@ import re
 import sys
 import types
 import typing
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TypeVar
 
@@ -117,14 +117,17 @@ def _field_type(schema: type, name: str):
     return args[0] if typing.get_origin(hint) in (typing.Union, types.UnionType) else hint
 
 
-def check_override_keys(argv: Sequence[str], schema: type) -> None:
+def check_override_keys(
+    argv: Sequence[str], schema: type, hints: Mapping[str, str] | None = None
+) -> None:
     """Refuse ``a.b.c=value`` where ``a.b.c`` is not a setting of the dataclass ``schema``.
 
     Hydra refuses an unknown key with a multi-line message and exit code 1; this
     names the settings there are, on one line. ``+key=`` and ``++key=`` (Hydra's
     way to add a key) are checked too: the app reads only its schema, so an added
     key would be ignored. Keys under a field that is not a dataclass (``Any``,
-    dicts) and Hydra's own are left to Hydra.
+    dicts) and Hydra's own are left to Hydra. ``hints`` adds a word to the refusal of a
+    key a user may bring from another job.
     """
     for arg in argv:
         m = re.match(r"^\+{0,2}([\w.]+)=", arg)
@@ -137,9 +140,10 @@ def check_override_keys(argv: Sequence[str], schema: type) -> None:
             known = {f.name for f in dataclasses.fields(node)} - {"defaults"}
             if part not in known:
                 where = ".".join(parts[:i]) or "the top level"
+                key = ".".join(parts[: i + 1])
+                hint = f" ({hints[key]})" if hints and key in hints else ""
                 raise TorchcalliError(
-                    f"unknown setting {'.'.join(parts[: i + 1])}: {where} has "
-                    f"{', '.join(sorted(known))}"
+                    f"unknown setting {key}{hint}: {where} has {', '.join(sorted(known))}"
                 )
             node = _field_type(node, part)
 
@@ -148,6 +152,7 @@ def prepare_argv(
     keys: Sequence[str] = ("char",),
     conf_dir: str | Path | None = None,
     schema: type | None = None,
+    hints: Mapping[str, str] | None = None,
 ) -> None:
     """Prepare ``sys.argv`` for Hydra: quote string values, check group options and keys.
 
@@ -160,7 +165,7 @@ def prepare_argv(
         if conf_dir is not None:
             check_group_choices(sys.argv[1:], conf_dir)
         if schema is not None:
-            check_override_keys(sys.argv[1:], schema)
+            check_override_keys(sys.argv[1:], schema, hints)
     except TorchcalliError as exc:
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)
@@ -243,3 +248,46 @@ def _interrupted(kind, value, tb) -> None:
         print("error: interrupted (Ctrl-C)", file=sys.stderr)
     else:
         sys.__excepthook__(kind, value, tb)
+
+
+#: The console commands (``pyproject.toml``'s ``[project.scripts]``) and their scripts.
+COMMANDS = {
+    "torchcalli-optimize": "optimize.py",
+    "torchcalli-simulate": "simulate.py",
+    "torchcalli-calibrate": "calibrate.py",
+    "torchcalli-robot": "robot.py",
+    "torchcalli-write-twin": "write_twin.py",
+    "torchcalli-diagnose": "diagnose.py",
+    "torchcalli-validate": "validate_sim2real.py",
+    "torchcalli-dataset": "dataset.py",
+}
+
+
+def script_path(name: str) -> Path:
+    """``scripts/<name>`` of the repository, or of an installed package (``torchcalli/scripts``,
+    beside its ``conf/``)."""
+    package = Path(__file__).resolve().parent
+    for folder in (package / "scripts", package.parent / "scripts"):
+        if (folder / name).is_file():
+            return folder / name
+    raise TorchcalliError(f"no {name} beside {package}: reinstall torchcalli (pip install .)")
+
+
+def main() -> None:
+    """A console command: runs its script, ``torchcalli-optimize char=思`` as
+    ``python scripts/optimize.py char=思``."""
+    import runpy
+
+    command = Path(sys.argv[0]).name
+    if command not in COMMANDS:
+        print(
+            f"error: {command} is not a torchcalli command: {', '.join(COMMANDS)}", file=sys.stderr
+        )
+        sys.exit(2)
+    try:
+        script = script_path(COMMANDS[command])
+    except TorchcalliError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    sys.argv[0] = str(script)
+    runpy.run_path(str(script), run_name="__main__")

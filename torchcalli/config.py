@@ -28,6 +28,7 @@ __all__ = [
     "DataConfig",
     "OptimizeConfig",
     "Sim2RealConfig",
+    "SolveConfig",
     "AppConfig",
     "SimpleBrushConfig",
     "DynamicBrushConfig",
@@ -178,17 +179,15 @@ class Sim2RealConfig:
 
 
 @dataclass
-class AppConfig:
-    """Top level of ``conf/config.yaml``.
+class SolveConfig:
+    """What every solve of a character is set up with: the main job's and the dataset's.
 
     ``brush`` is a config group (``brush=dynamic`` or ``brush=simple``); from
     Python it defaults to the dynamic brush.
     """
 
-    char: str = "思"
     device: str = "auto"  # auto, cpu, cuda, cuda:N
     seed: int = 0
-    tensorboard: bool = True  # events under <run dir>/tensorboard
     canvas: CanvasConfig = field(default_factory=CanvasConfig)
     data: DataConfig = field(default_factory=DataConfig)
     optimize: OptimizeConfig = field(default_factory=OptimizeConfig)
@@ -196,14 +195,12 @@ class AppConfig:
     solver: LMConfig = field(default_factory=lambda: LMConfig(**CHARACTER_SOLVER))
     splat: SplatConfig = field(default_factory=SplatConfig)
     brush: Any = MISSING
-    robot: RobotConfig = field(default_factory=RobotConfig)
-    sim2real: Sim2RealConfig = field(default_factory=Sim2RealConfig)
 
     def __post_init__(self) -> None:
         self.brush = brush_config(self.brush)
 
     def check(self) -> None:
-        """Every setting of the main job, before any work (one line naming the key)."""
+        """Every setting of a solve, before any work (one line naming the key)."""
         check_ranges("", self, {"seed": (0, 2**32 - 1, True, True)}, integers=("seed",))
         self.canvas.check()
         self.optimize.check()
@@ -217,6 +214,20 @@ class AppConfig:
         self.solver.check("solver")
         self.splat.check()
         self.brush.check()
+
+
+@dataclass
+class AppConfig(SolveConfig):
+    """Top level of ``conf/config.yaml``: the main job (``scripts/optimize.py``)."""
+
+    char: str = "思"
+    tensorboard: bool = True  # events under <run dir>/tensorboard
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    sim2real: Sim2RealConfig = field(default_factory=Sim2RealConfig)
+
+    def check(self) -> None:
+        """Every setting of the main job, before any work (one line naming the key)."""
+        super().check()
         self.robot.check()  # sim2real.effects: read and checked by optimize.setup
 
 

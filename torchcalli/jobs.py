@@ -15,13 +15,13 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from torchcalli.brush import BRUSHES, brush_config
 from torchcalli.checks import as_config, check_ranges
-from torchcalli.config import AppConfig, CanvasConfig
+from torchcalli.config import AppConfig, CanvasConfig, SolveConfig
 from torchcalli.data.build import RayConfig
 from torchcalli.errors import TorchcalliError
 from torchcalli.render import SplatConfig
 from torchcalli.robot.config import RobotConfig
 from torchcalli.schedule import ScheduleConfig
-from torchcalli.sim2real.diagnose import DiagnoseConfig
+from torchcalli.sim2real.fit import DiagnoseConfig
 from torchcalli.sim2real.validate import ValidateConfig
 from torchcalli.twin import TwinConfig
 
@@ -144,9 +144,9 @@ class ValidateJobConfig:
 
 
 @dataclass
-class DatasetJobConfig(AppConfig):
-    """``scripts/dataset.py`` (``conf/dataset.yaml``): the main job's solve settings plus
-    where and what to write."""
+class DatasetJobConfig(SolveConfig):
+    """``scripts/dataset.py`` (``conf/dataset.yaml``): the solve settings of every
+    character, and where and what to write."""
 
     out: str = MISSING
     chars: str = "embedded"  # all, embedded, a string of characters, or a file of them
@@ -154,10 +154,9 @@ class DatasetJobConfig(AppConfig):
     shard_size: int = 256  # characters per shard, rounded to whole batches
     progress: bool = True  # a progress bar with the rate and the time left, on stderr
     ray: RayConfig = field(default_factory=RayConfig)
-    tensorboard: bool = False
 
     def check(self) -> None:
-        """The main job's settings and this job's, before any work."""
+        """The solve's settings and this job's, before any work."""
         super().check()
         check_ranges(
             "",
@@ -174,9 +173,9 @@ class DatasetJobConfig(AppConfig):
         )
 
     def app(self) -> AppConfig:
-        """The main job's settings this job solves each character with."""
-        names = {f.name for f in fields(AppConfig)}
-        return AppConfig(**{f.name: getattr(self, f.name) for f in fields(self) if f.name in names})
+        """The main job's settings each character is solved with (no TensorBoard)."""
+        solve = {f.name: getattr(self, f.name) for f in fields(SolveConfig)}
+        return AppConfig(**solve, tensorboard=False)
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,5 @@
 # Every effect on, at strengths that reproduce the size of the real gap measured on the
-# authors' scans of their Panda's writing (IoU 0.44-0.64 against their simulation, 0.78-0.84
-# of its ink): see benchmarks/bench_twin.py and the README. On the 思 and 我 runs, seeds 0-2:
-# IoU 0.61-0.65, 0.82-0.87 of the simulated ink. No one effect does it alone: each one alone
-# at these strengths, 思 / 我 (IoU, ink): calibration 0.81 / 0.82, 0.92 / 0.91; bristles
-# 0.83 / 0.85, 0.92 / 0.91; ink 0.92 / 0.87, 0.92 / 0.87; scan 0.79 / 0.82, 1.00;
-# arm 0.96, 1.02; paper 0.99, 1.00 (a soft edge, below what the 128 threshold sees).
+# authors' scans of their Panda's writing; what each one alone gives: docs/bench_twin.md.
 defaults:
   - twin_schema
 name: realistic

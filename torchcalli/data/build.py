@@ -135,7 +135,7 @@ def _as_uint8(images: torch.Tensor) -> torch.Tensor:
     return (images.detach().clamp(0, 1) * 255).round().to(torch.uint8).cpu()
 
 
-def optimise_batch(chars: list[str], app: AppConfig) -> list[dict]:
+def optimize_batch(chars: list[str], app: AppConfig) -> list[dict]:
     """Optimise ``chars`` in one batch; per character its tensors and index row.
 
     A character that cannot be loaded or solved is returned with ``status``
@@ -471,7 +471,7 @@ def build(job: DatasetJobConfig) -> dict:
     job.check()  # every setting before any work
     from torchcalli.optimize import setup
 
-    setup(job)
+    setup(job.app())  # the device, the brush and the solver, before any work
     out = Path(job.out)
     chars = resolve_chars(job.chars, job.data.source)
     settings = _settings(job, chars)
@@ -516,7 +516,7 @@ def _run_shards(job, out: Path, shards, todo, rows: list[dict], settings: dict) 
                 atomic_write_text(out / SETTINGS, text)
             except OSError as exc:
                 raise TorchcalliError(f"cannot write into out={out}: {first_line(exc)}") from None
-        task = ray.remote(num_cpus=1, num_gpus=gpus)(optimise_batch)
+        task = ray.remote(num_cpus=1, num_gpus=gpus)(optimize_batch)
         app = job.app()
         pending = {}
         for k in todo:
@@ -581,7 +581,7 @@ __all__ = [
     "RayConfig",
     "build",
     "check_shards",
-    "optimise_batch",
+    "optimize_batch",
     "read_index",
     "resolve_chars",
 ]

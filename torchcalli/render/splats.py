@@ -48,12 +48,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
-from torchcalli.checks import check_ranges
+from torchcalli.checks import as_config, check_ranges
 from torchcalli.errors import TorchcalliError, all_true
 from torchcalli.footprint import DISC, TEARDROP, Footprint
 
@@ -117,22 +117,7 @@ class SplatConfig:
 
 def as_splat_config(cfg: SplatConfig | Mapping | None) -> SplatConfig:
     """A checked :class:`SplatConfig` from itself, a mapping (OmegaConf) or None."""
-    if cfg is None:
-        return SplatConfig()
-    if not isinstance(cfg, SplatConfig):
-        try:
-            items = dict(cfg)
-        except (TypeError, ValueError):
-            raise TorchcalliError(
-                f"splat config must be a SplatConfig or a mapping, got {type(cfg).__name__}"
-            ) from None
-        known = {f.name for f in fields(SplatConfig)}
-        unknown = sorted(set(items) - known)
-        if unknown:
-            raise TorchcalliError(
-                f"unknown splat config key(s) {unknown}: expected some of {sorted(known)}"
-            )
-        cfg = SplatConfig(**items)
+    cfg = as_config(SplatConfig, cfg, "splat config")
     cfg.check()
     return cfg
 

@@ -196,8 +196,8 @@ def register_scans(
 ) -> tuple[np.ndarray, np.ndarray, list[Registration]]:
     """Each scan on the canvas as it lies and registered, as the diagnosis reads it.
 
-    The ink is stretched so that solid ink reads 1 (:func:`~torchcalli.sim2real.run.contrast`),
-    and a transform within :data:`~torchcalli.sim2real.run.SIGNIFICANT` is not applied:
+    The ink is stretched so that solid ink reads 1 (:func:`~torchcalli.sim2real.diagnose.contrast`),
+    and a transform within :data:`~torchcalli.sim2real.diagnose.SIGNIFICANT` is not applied:
     aligning differently written ink moves it that much, which stays in the gap.
 
     Args:
@@ -211,7 +211,7 @@ def register_scans(
     Raises:
         TorchcalliError: a scan does not register onto the simulation (one line naming it).
     """
-    from torchcalli.sim2real.run import contrast, significant
+    from torchcalli.sim2real.diagnose import contrast, significant
 
     p = simulated.shape[0]
     raw, registered, regs = [], [], []
@@ -387,13 +387,13 @@ class Prepared:
 
     def run(self):
         """(result, app, character) to diagnose the scans with: the run's, or one recovered
-        from the simulation (:func:`~torchcalli.sim2real.run.recover_trajectory`)."""
+        from the simulation (:func:`~torchcalli.sim2real.diagnose.recover_trajectory`)."""
         if self.entry.run_dir is not None:
             result, app = self.source
             return result, app, None
         from torchcalli.chars import load_character
         from torchcalli.config import AppConfig
-        from torchcalli.sim2real.run import recover_trajectory
+        from torchcalli.sim2real.diagnose import recover_trajectory
 
         character = load_character(self.entry.char)
         app = AppConfig(char=character.char, tensorboard=False)
@@ -459,7 +459,7 @@ def prepare(entry: Entry) -> Prepared:
             )
     if entry.run_dir is not None:
         from torchcalli.pipeline import load_run
-        from torchcalli.sim2real.run import simulated_ink
+        from torchcalli.sim2real.diagnose import simulated_ink
 
         result, app = load_run(entry.run_dir)
         if result.char != entry.char:

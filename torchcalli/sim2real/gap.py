@@ -15,7 +15,6 @@ from collections.abc import Sequence
 
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 from torch import Tensor
 
 from torchcalli.errors import TorchcalliError
@@ -88,6 +87,8 @@ def _contour_distance(a: np.ndarray, b: np.ndarray, mm_per_px: float) -> dict:
     pa, pb = _contour_points(a, mm_per_px), _contour_points(b, mm_per_px)
     if len(pa) == 0 or len(pb) == 0:
         return {"mean": None, "p95": None}
+    from scipy.spatial import cKDTree  # 0.2 s to import: only where a gap is measured
+
     d = np.concatenate((cKDTree(pb).query(pa)[0], cKDTree(pa).query(pb)[0]))
     return {"mean": float(d.mean()), "p95": float(np.percentile(d, 95))}
 
@@ -295,6 +296,8 @@ def gap(
         observed / simulated width where the simulated width is > 0) None where
         none is.
     """
+    from scipy.spatial import cKDTree
+
     obs = check_ink(observed, "observed")
     strokes = check_ink(simulated_strokes, "simulated_strokes", ndim=3)
     if obs.shape[0] != obs.shape[1] or strokes.shape[1:] != obs.shape:

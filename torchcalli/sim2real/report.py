@@ -161,7 +161,7 @@ def markdown(report: dict) -> str:
 def write_diagnosis(
     out_dir: str | Path, diagnosis, tensorboard: bool = True, key: str | None = None
 ) -> Path:
-    """Write a :class:`~torchcalli.sim2real.run.Diagnosis` into ``out_dir`` (whole or not).
+    """Write a :class:`~torchcalli.sim2real.diagnose.Diagnosis` into ``out_dir`` (whole or not).
 
     ``out_dir`` must be new, empty or an earlier diagnosis (:func:`~torchcalli.io.check_output_dir`;
     ``key`` names it in the error).

@@ -17,7 +17,7 @@ from torch import Tensor
 
 from torchcalli.effects import CATALOG
 from torchcalli.errors import TorchcalliError
-from torchcalli.sim2real.diagnose import CHUNK, DiagnoseConfig, solve_params
+from torchcalli.sim2real.fit import CHUNK, DiagnoseConfig, solve_params
 from torchcalli.sim2real.model import Layout, Scene, render
 
 __all__ = ["fit_shared"]

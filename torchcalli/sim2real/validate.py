@@ -29,9 +29,9 @@ from torchcalli.imaging import composite
 from torchcalli.lm import LMConfig
 from torchcalli.optimize import iou, optimize_loaded, setup
 from torchcalli.sim2real import families
-from torchcalli.sim2real.diagnose import NONE, UNEXPLAINED, DiagnoseConfig
+from torchcalli.sim2real.diagnose import diagnose, observed_ink
+from torchcalli.sim2real.fit import NONE, UNEXPLAINED, DiagnoseConfig
 from torchcalli.sim2real.registration import register
-from torchcalli.sim2real.run import diagnose, observed_ink
 from torchcalli.simulate import as_brush
 from torchcalli.traj import MAX_ORDER, MIN_ORDER
 from torchcalli.twin import TwinConfig, write_twin
