@@ -3,7 +3,7 @@
     python benchmarks/bench_diagnose.py [--run DIR] [--char 思] [--height -0.8] [--threads 1]
 
 Optimises the character (or reads a run directory), writes it with the twin's
-sheet ``--height`` mm off (the ``calibration`` effect), and diagnoses the scan:
+sheet ``--height`` mm off (the ``placement`` effect), and diagnoses the scan:
 prints the wall time of the registration and gap ("where"), of the fits of all
 hypotheses ("fit") and in all, with the verdict and the fitted height. The
 bar: one character in <= 60 s on this project's 2-core CPU.
@@ -40,9 +40,9 @@ def main() -> None:
     else:
         app = AppConfig(tensorboard=False)
         result = optimize_character(args.char, app)
-    world = TwinConfig(name="calibration")
-    world.calibration.enabled = True
-    world.calibration.height_mm = args.height
+    world = TwinConfig(name="placement")
+    world.placement.enabled = True
+    world.placement.height_mm = args.height
     scan = write_twin(result, world, app)
     t0 = time.perf_counter()
     d = diagnose(result, app, observed_ink(scan.observed))

@@ -4,9 +4,9 @@
     python scripts/validate_sim2real.py trials=30 [seed=0] [source=twin] [out=FILE.json]
 
 ``source=twin`` (the default) draws each trial's world from the writing twin: one
-twin effect (arm, calibration, ink, paper, scan; none; or bristles, outside the
+twin effect (arm, placement, ink, paper, scan; none; or bristles, outside the
 catalog). ``source=families`` draws one form of an effect family written apart
-from the twin and the catalog (lag, ink, bleed, calibration, registration, brush;
+from the twin and the catalog (lag, ink, bleed, placement, registration, brush;
 none; or wobble, splatter, a stroke twice, a missing stroke, outside the catalog;
 ``torchcalli/sim2real/families.py``). ``source=both`` runs ``trials`` of each.
 Each trial draws a character outside the ones the diagnosis was tuned on and its

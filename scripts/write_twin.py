@@ -3,9 +3,9 @@
 
 Reads ``DIR/result.pt`` and the run's configuration (``DIR/.hydra``), executes its
 robot program (``DIR/robot/program.npz``, planned here when absent) in the world
-of the preset (``conf/twin/<preset>.yaml``: ideal, arm, calibration, bristles,
+of the preset (``conf/twin/<preset>.yaml``: ideal, arm, placement, bristles,
 ink, paper, scan, contact, realistic, wang2020; override any effect parameter, e.g.
-``twin.calibration.height_mm=-1``) and writes ``DIR/twin/<preset>/``:
+``twin.placement.height_mm=-1``) and writes ``DIR/twin/<preset>/``:
 ``observed.png`` (the scan: white paper, dark ink, the character box at
 ``canvas.eval_pixels``), ``captures/NN.png`` (the page after each stroke) and
 ``truth.json`` (the effects, their parameters, the seed). Same seed, same scan.

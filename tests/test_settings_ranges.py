@@ -32,7 +32,7 @@ from torchcalli.sim2real.fit import DiagnoseConfig
 from torchcalli.sim2real.validate import ValidateConfig
 from torchcalli.twin import TwinConfig
 from torchcalli.twin.arm import ArmConfig, validate
-from torchcalli.twin.calibration import CalibrationConfig
+from torchcalli.twin.placement import PlacementConfig
 
 NAN, INF = math.nan, math.inf
 
@@ -127,21 +127,21 @@ def test_10_diagnose_prior_nan_is_refused():
     refused(DiagnoseConfig(prior=NAN).check, match=r"diagnose\.prior = nan: use a finite")
 
 
-# -- case 14: the twin's calibration within physical ranges ----------------------------------
+# -- case 14: the twin's placement within physical ranges ------------------------------------
 
 
 @pytest.mark.parametrize(
     "key, value",
     [("height_mm", 1e9), ("height_mm", 1e4), ("height_mm", -1e9), ("shift_mm", [1e9, 0.0])],
 )
-def test_14_calibration_error_is_a_few_tens_of_mm_at_most(key, value):
-    cfg = CalibrationConfig(enabled=True, **{key: value})
-    refused(cfg.check, match=rf"twin\.calibration\.{key} = .* is out of range: use .*\[-\d+, \d+\]")
+def test_14_placement_error_is_a_few_tens_of_mm_at_most(key, value):
+    cfg = PlacementConfig(enabled=True, **{key: value})
+    refused(cfg.check, match=rf"twin\.placement\.{key} = .* is out of range: use .*\[-\d+, \d+\]")
 
 
 def test_14_the_presets_values_pass():
-    CalibrationConfig(enabled=True, height_mm=-0.6, shift_mm=[0.8, -0.5]).check()
-    CalibrationConfig(enabled=True, height_mm=-20.0, shift_mm=[30.0, -30.0]).check()
+    PlacementConfig(enabled=True, height_mm=-0.6, shift_mm=[0.8, -0.5]).check()
+    PlacementConfig(enabled=True, height_mm=-20.0, shift_mm=[30.0, -30.0]).check()
 
 
 # -- case 15: physical brushes and canvases --------------------------------------------------

@@ -29,7 +29,7 @@ from torchcalli.effects import tracking_lag as tracking_lag_module
 from torchcalli.errors import TorchcalliError
 from torchcalli.footprint import Footprint
 from torchcalli.render import render_footprint
-from torchcalli.schedule import Schedule
+from torchcalli.schedule import Schedule, ScheduleConfig
 from torchcalli.sim2real.model import Layout, Scene, render
 from torchcalli.sim2real.registration import similarity_matrix
 from torchcalli.simulate import render_jacobian, render_points, simulate
@@ -815,6 +815,62 @@ def test_effect_brush_jacobian_equals_finite_differences(brush, effects):
         column = jac[b, :, c * n1 + k]
         assert float(column.abs().max()) > 0.2, (b, c, k)
         torch.testing.assert_close(column, fd, atol=1e-6, rtol=0)
+
+
+def test_effect_brush_carries_the_ink_used_into_a_stroke_not_dipped(brush):
+    """Dipped once, the second stroke starts with the load the first one used: its marks
+    are those ink_depletion lays with that carried use, narrower than freshly dipped."""
+    canvas = Canvas(size_mm=BOX, pixels=64)
+    line, arc, _ = (
+        s[torch.linspace(0, len(s) - 1, 30).round().long()] for s in synthetic_strokes(30)
+    )
+    points = torch.stack((line, arc))
+    depleting = values("ink_depletion", onset_mm2=50.0, rate_per_100mm2=1.0, by_area=1.0)
+    eb = EffectBrush(brush, [(get("ink_depletion"), depleting)], SPEED, BOX)
+    once = Schedule.build(2, ScheduleConfig(dip_every=0))
+    carried = simulate(points, eb, canvas, schedule=once)
+    dipped = simulate(points, eb, canvas)
+    torch.testing.assert_close(carried[0], dipped[0], atol=0, rtol=0)
+    assert float(carried[1].sum()) < 0.9 * float(dipped[1].sum())
+    # by hand: the first stroke's use at its last sample carried into the second
+    fp1, states1 = eb.footprints(points[:1])
+    raw1, _ = brush.footprints(points[:1])
+    used = get("ink_depletion").spent(raw1, points[:1], depleting[None], written(1))
+    assert float(states1[0, -1, -1]) == pytest.approx(float(used[0, -1]), rel=1e-12)
+    assert float(used[0, -1]) > 50.0  # past the onset
+    raw2, _ = brush.footprints(points[1:], states1[:, -1, :-1])
+    by_hand = get("ink_depletion").footprint(
+        raw2, points[1:], depleting[None], written(1, [float(used[0, -1])])
+    )
+    torch.testing.assert_close(carried[1:], render_footprint(by_hand, canvas), atol=1e-12, rtol=0)
+
+
+def test_planning_with_ink_depletion_under_a_carrying_schedule(tmp_path):
+    """optimize with effects and schedule.dip_every=0: the strokes are solved in order,
+    each starting with the brush state and the load the stroke before left."""
+    from torchcalli.chars import load_character
+    from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
+    from torchcalli.lm import LMConfig
+    from torchcalli.optimize import optimize_loaded, setup
+
+    path = tmp_path / "effects.yaml"
+    depleting = values("ink_depletion", onset_mm2=50.0, rate_per_100mm2=1.0, by_area=1.0)
+    path.write_text(save_effects([(get("ink_depletion"), depleting)]), encoding="utf-8")
+    app = AppConfig(
+        device="cpu",
+        tensorboard=False,
+        canvas=CanvasConfig(eval_pixels=128),
+        optimize=OptimizeConfig(orders=[4]),
+        solver=LMConfig(max_iters=3),
+    )
+    app.sim2real.effects = str(path)
+    app.schedule.dip_every = 0
+    su = setup(app)
+    result = optimize_loaded([load_character("二")], su)[0]
+    assert not result.schedule.dipped[1]
+    ink = simulate(result.trajectory, su.brush, su.canvas, schedule=result.schedule)
+    fresh = simulate(result.trajectory, su.brush, su.canvas)
+    assert float(ink[1].sum()) < float(fresh[1].sum())  # the second stroke writes drier
 
 
 class _Opaque:

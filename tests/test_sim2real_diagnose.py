@@ -68,8 +68,8 @@ def test_ideal_is_none(run):
     "the penalty for the height's three parameters picks width_scale (on 思 "
     "height_offset is found, -0.77 mm for -0.8 mm)",
 )
-def test_calibration_is_height_offset_near_the_true_height(run):
-    d = diagnosed(run, twin(calibration={"height_mm": -1.0}))
+def test_placement_is_height_offset_near_the_true_height(run):
+    d = diagnosed(run, twin(placement={"height_mm": -1.0}))
     assert d.report["verdict"]["primary"] == "height_offset"
     height = d.report["chosen"]["params"]["height_offset"]["height_mm"]
     assert height == pytest.approx(-1.0, abs=0.35)
@@ -97,7 +97,7 @@ def test_a_close_call_is_decided_on_a_finer_raster(run):
     # explain it alike (scores within close_call), so the two are refitted at 256 px
     cfg = DiagnoseConfig()
     result, app_cfg = run
-    scan = write_twin(result, twin(calibration={"height_mm": -1.0}), app_cfg, seed=0)
+    scan = write_twin(result, twin(placement={"height_mm": -1.0}), app_cfg, seed=0)
     observed = observed_ink(scan.observed)
     d = diagnose(result, app_cfg, observed, cfg)
 
@@ -324,7 +324,7 @@ def test_bristles_are_not_confidently_attributed(run):
 
 def test_replanning_with_the_fitted_effect_writes_closer_to_the_reference(run, tmp_path):
     result, cfg = run
-    world = twin(calibration={"height_mm": -1.0})
+    world = twin(placement={"height_mm": -1.0})
     d = diagnosed(run, world)
     effects = tmp_path / "effects.yaml"
     effects.write_text(save_effects(d.effects), encoding="utf-8")

@@ -26,7 +26,7 @@ LOW_SHEET = {"height_mm": -1.0}
 @pytest.fixture(scope="module")
 def scans():
     cfg = app()
-    world = twin(calibration=LOW_SHEET)
+    world = twin(placement=LOW_SHEET)
     settings = DiagnoseConfig(candidates=["height_offset"])
     out = []
     for char in CHARS:
@@ -71,7 +71,7 @@ def test_the_script_writes_the_shared_effects(tmp_path):
     for char in CHARS[:2]:
         run_dir = unsolved_run(tmp_path / char, char, 256)
         result, cfg = load_run(run_dir)
-        scan = write_twin(result, twin(calibration=LOW_SHEET), cfg)
+        scan = write_twin(result, twin(placement=LOW_SHEET), cfg)
         cv2.imwrite(str(run_dir / "scan.png"), scan.observed.numpy())
         lines += [
             f"  - char: {char}",

@@ -81,7 +81,7 @@ def test_paper_plane_height(yong, height, more):
     """A sheet nearer the brush presses it deeper: wider strokes; a farther one thins them."""
     result, cfg = yong
     ideal = ink(write_twin(result, TwinConfig(), cfg))
-    moved = ink(write_twin(result, twin(calibration={"height_mm": height}), cfg))
+    moved = ink(write_twin(result, twin(placement={"height_mm": height}), cfg))
     area, area0 = float((moved > 0.5).sum()), float((ideal > 0.5).sum())
     assert (area > 1.1 * area0) if more else (area < 0.9 * area0)
 
@@ -89,7 +89,7 @@ def test_paper_plane_height(yong, height, more):
 def test_far_paper_breaks_strokes(yong):
     result, cfg = yong
     ideal = ink(write_twin(result, TwinConfig(), cfg)) > 0.5
-    far = ink(write_twin(result, twin(calibration={"height_mm": -1.6}), cfg)) > 0.5
+    far = ink(write_twin(result, twin(placement={"height_mm": -1.6}), cfg)) > 0.5
     n0 = cv2.connectedComponents(ideal.numpy().astype(np.uint8))[0]
     n1 = cv2.connectedComponents(far.numpy().astype(np.uint8))[0]
     assert n1 > n0  # lifted between samples: the strokes fall apart
@@ -206,7 +206,7 @@ def test_script_writes_scan_captures_and_truth(run_dir):
     [
         (["twin=felt"], "no twin option 'felt'"),
         (["twin=ink", "twin.ink.capacity=3"], "unknown setting twin.ink.capacity"),
-        (["twin=ideal", "twin.calibration.tilt_deg=[50,0]"], "tilt_deg"),
+        (["twin=ideal", "twin.placement.tilt_deg=[50,0]"], "tilt_deg"),
         (["twin=arm", "twin.arm.step_hz=-1"], "step_hz"),
     ],
 )

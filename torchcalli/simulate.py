@@ -64,6 +64,7 @@ __all__ = [
     "render_jacobian",
     "as_brush",
     "stack_strokes",
+    "next_state",
     "stroke_footprints",
 ]
 
@@ -175,6 +176,12 @@ def stack_strokes(trajectory: Tensor | Sequence[Tensor]) -> tuple[Tensor, list[i
     return torch.stack([t.to(dtype) for t in padded]), lengths
 
 
+def next_state(states: Tensor, length: int | None = None) -> Tensor:
+    """(B, k): the brush state a stroke not dipped starts from, that of the stroke before
+    (``states`` (B, M, k) of its ``footprints``) at its last real sample (``length``)."""
+    return states[:, (states.shape[1] if length is None else length) - 1]
+
+
 def stroke_footprints(
     points: Tensor,
     brush,
@@ -206,7 +213,7 @@ def stroke_footprints(
         fp, st = brush.footprints(points[s : s + 1], None if schedule.dipped[s] else state)
         fps.append(fp)
         states.append(st)
-        state = st[:, lengths[s] - 1]
+        state = next_state(st, lengths[s])
     joined = Footprint(
         fps[0].shape,
         *(

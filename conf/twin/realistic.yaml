@@ -12,7 +12,7 @@ arm:
   # max_tracking_error_mm, 5 mm by default: the worst miss is 3.7 mm, in the fast transits
   # in the air (1.5 mm while writing); a 5 mm miss would put a stroke beside its own
   # width: the arm cannot follow
-calibration:
+placement:
   enabled: true
   # the sheet 0.5 mm lower than the touch-off: the soft tip is seen to touch before it
   # bears on the paper and the felt under the sheet gives; every press is 0.5 mm

@@ -19,7 +19,7 @@ contact:
   # a further 1 mm of trail left the ends short (0.35 of their ink missing against the
   # scans' 0.20), 1 mm of lead overshot them (0.57 extra against 0.21)
   trail_mm: 0.0
-calibration:
+placement:
   # the sheet where the program believes it (realistic: 0.5 mm low): on 思 the strokes
   # were then 0.85 of the simulated width (0.75 with realistic's; the scans 0.93)
   height_mm: 0.0

@@ -130,6 +130,12 @@ class Effect:
         """(B, H, W) character ink -> the observed; theta (B, k)."""
         raise NotImplementedError
 
+    def spent(self, fp: Footprint, points: Tensor, theta: Tensor, written: Written):
+        """(N, M) mm^2 of the brush's load used by each sample since the dip
+        (``written.carried_mm2`` included), carried into a stroke not dipped; None: the
+        effect carries nothing from stroke to stroke (the default)."""
+        return None
+
     def prepare(self, robot: RobotConfig | None) -> None:
         """Compute once what the effect needs of the workcell ``robot``, before it runs
         (inside the optimiser's ``jvp`` it cannot build models); default: nothing."""
@@ -286,11 +292,18 @@ class EffectBrush:
             effect.prepare(robot)
 
     def initial_state(self, points: Tensor) -> Tensor:
-        return self.brush.initial_state(points)
+        """The brush's freshly dipped state and, last, the load used (0)."""
+        inner = self.brush.initial_state(points)
+        return torch.cat((inner, inner.new_zeros(inner.shape[0], 1)), dim=1)
 
-    def _written(self, points: Tensor) -> Written:
+    def _split(self, points: Tensor, init_state: Tensor | None) -> tuple[Tensor | None, Written]:
+        """The brush's own start state and what the strokes have written since the dip:
+        the state carries the load used in its last column."""
         zero = torch.zeros(points.shape[0], dtype=points.dtype, device=points.device)
-        return Written(self.speed_mm_s, zero, self.size_mm, self.lift_speed_mm_s, self.robot)
+        carried = zero if init_state is None else init_state[:, -1].to(zero)
+        inner = None if init_state is None else init_state[:, :-1]
+        written = Written(self.speed_mm_s, carried, self.size_mm, self.lift_speed_mm_s, self.robot)
+        return inner, written
 
     def _executed(self, points: Tensor, written: Written) -> Tensor:
         """The handle path the ``points`` effects make of the commanded one."""
@@ -300,19 +313,25 @@ class EffectBrush:
                 points = effect.points(points, theta, written)
         return points
 
-    def _laid(self, fp: Footprint, executed: Tensor, written: Written) -> Footprint:
-        """The marks the ``footprint`` effects make of the brush's."""
+    def _laid(self, fp: Footprint, executed: Tensor, written: Written):
+        """The marks the ``footprint`` effects make of the brush's, and the load used by
+        each sample since the dip (the carried load where no effect spends any)."""
+        spent = written.carried_mm2[:, None].expand(executed.shape[:2])
         for effect, values in self.effects:
             if effect.stage == "footprint":
                 theta = values.to(executed)[None].expand(executed.shape[0], -1)
+                used = effect.spent(fp, executed, theta, written)
+                spent = spent if used is None else used
                 fp = effect.footprint(fp, executed, theta, written)
-        return fp
+        return fp, spent
 
     def footprints(self, points: Tensor, init_state: Tensor | None = None):
-        written = self._written(points)
+        """The marks (N, M) and the states (N, M, k + 1): the brush's, then the load used."""
+        inner, written = self._split(points, init_state)
         executed = self._executed(points, written)
-        fp, states = self.brush.footprints(executed, init_state)
-        return self._laid(fp, executed, written), states
+        fp, states = self.brush.footprints(executed, inner)
+        fp, spent = self._laid(fp, executed, written)
+        return fp, torch.cat((states, spent[..., None].to(states)), dim=-1)
 
     def footprint_tangents(
         self, points: Tensor, tangents: Tensor, init_state: Tensor | None = None
@@ -322,7 +341,7 @@ class EffectBrush:
         (the dynamic brush), so planning with effects keeps the fast Jacobian."""
         from torch.func import jvp, vmap
 
-        written = self._written(points)
+        inner, written = self._split(points, init_state)
         fields = ("root", "direction", "width", "length")
 
         def along(fn, primals, tangents_t):  # fn's value and its tangents, T at once
@@ -344,12 +363,12 @@ class EffectBrush:
             )
         else:
             executed, d_executed = points, tangents
-        fp, dfp = self.brush.footprint_tangents(executed, d_executed, init_state)
+        fp, dfp = self.brush.footprint_tangents(executed, d_executed, inner)
         if not any(e.stage == "footprint" for e, _ in self.effects):
             return fp, dfp
 
         def laid(root: Tensor, direction: Tensor, width: Tensor, length: Tensor, p: Tensor):
-            out = self._laid(Footprint(fp.shape, root, direction, width, length), p, written)
+            out = self._laid(Footprint(fp.shape, root, direction, width, length), p, written)[0]
             return tuple(getattr(out, f) for f in fields)
 
         primals = (*(getattr(fp, f) for f in fields), executed)

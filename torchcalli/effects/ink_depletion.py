@@ -40,14 +40,19 @@ class InkDepletion(Effect):
         Param("lighten", 0.0, 0.3, 0.0, 1.0, 1.0),
     )
 
-    def footprint(self, fp, points, theta, written: Written):
+    def spent(self, fp, points, theta, written: Written):
+        """(N, M) mm^2 used since the dip by each sample: the area inked in a share
+        ``by_area``, else the path on the paper times :data:`WIDTH_MM`."""
         step = (points[:, 1:, :2] - points[:, :-1, :2]).norm(dim=-1)  # (N, M-1) mm
         touching = (fp.width[:, 1:] > 0).to(step)  # a lifted brush spends nothing
         swept = fp.width[:, 1:].clamp_min(0) * step
         by_area = theta[:, 3:4]
         used = by_area * swept + (1 - by_area) * WIDTH_MM * step * touching
         use = torch.cat((torch.zeros_like(used[:, :1]), used.cumsum(1)), dim=1)
-        use = use + written.carried_mm2.to(use)[:, None]
+        return use + written.carried_mm2.to(use)[:, None]
+
+    def footprint(self, fp, points, theta, written: Written):
+        use = self.spent(fp, points, theta, written)
         past = KNEE_MM2 * F.softplus((use - theta[:, :1]) / KNEE_MM2)
         loss = theta[:, 1:2] * (past / 100.0).clamp_min(1e-12) ** theta[:, 2:3]
         lighten = theta[:, 4:5]

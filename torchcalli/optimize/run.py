@@ -31,7 +31,7 @@ from torchcalli.optimize.problems import (
 )
 from torchcalli.optimize.progress import Progress
 from torchcalli.optimize.result import Result
-from torchcalli.simulate import stroke_footprints
+from torchcalli.simulate import next_state, stroke_footprints
 from torchcalli.traj import ONE_PIECE, piece_columns
 
 __all__ = [
@@ -162,12 +162,8 @@ def solve_all(medians, references, dipped, su: Setup, writer, solve: bool, fine=
         if not batched:
             best = err.argmin()
             points = prob.batch.dense(x.reshape(len(x), 3, -1))[best : best + 1]
-            state = su.brush.footprints(
-                points,
-                init_state=prob.init_state[best : best + 1]
-                if prob.init_state is not None
-                else None,
-            )[1][:, -1]
+            start = None if prob.init_state is None else prob.init_state[best : best + 1]
+            state = next_state(su.brush.footprints(points, init_state=start)[1])
         parts.append((prob, x, info, err))
     t_max = max(info.cost.shape[1] for _, _, info, _ in parts)
     width = max(p.x0.shape[1] for p, *_ in parts)

@@ -35,7 +35,7 @@ FAMILIES = {
     "lag": ("tracking_lag", "path_lag"),
     "ink": ("ink_depletion",),
     "bleed": ("paper_bleed",),
-    "calibration": ("height_offset",),
+    "placement": ("height_offset",),
     "registration": ("registration",),
     "brush": ("width_scale", "brush_response"),
     "outside": None,
@@ -277,7 +277,7 @@ def _bleed_strength(form: str):
     return draw
 
 
-# -- calibration: the sheet is not where the program believes -------------------------
+# -- placement: the sheet is not where the program believes - -------------------------
 
 
 def _sheet_write(world, s, rng):
@@ -468,7 +468,7 @@ def _forms() -> dict[str, Form]:
     for form in ("blur", "dilation", "dwell"):
         forms.append(Form(f"bleed {form}", "bleed", _bleed_strength(form), _bleed_write))
     for form in ("offset", "tilt", "bend"):
-        forms.append(Form(f"sheet {form}", "calibration", _sheet_strength(form), _sheet_write))
+        forms.append(Form(f"sheet {form}", "placement", _sheet_strength(form), _sheet_write))
     for form in ("similarity", "affine", "scaled"):
         forms.append(Form(f"scan {form}", "registration", _scan_strength(form), _scan_write))
     for form in ("wider", "narrower", "slower"):

@@ -42,7 +42,7 @@ __all__ = ["EXPECTED", "SOURCES", "TUNED", "ValidateConfig", "draw_world", "summ
 #: either lag names the arm's.
 EXPECTED = {
     "arm": ("tracking_lag", "path_lag"),
-    "calibration": ("height_offset",),
+    "placement": ("height_offset",),
     "ink": ("ink_depletion",),
     "paper": ("paper_bleed",),
     "scan": ("registration",),
@@ -125,13 +125,13 @@ def draw_world(effect: str, rng: np.random.Generator) -> tuple[TwinConfig, dict]
         world.arm.velocity_feedforward = float(rng.uniform(0.0, 0.3))
         world.arm.max_tracking_error_mm = 40.0
         strength = {"gain_scale": soft, "velocity_feedforward": world.arm.velocity_feedforward}
-    elif effect == "calibration":
-        world.calibration.enabled = True
-        world.calibration.height_mm = sign() * float(rng.uniform(0.4, 1.2))
-        world.calibration.tilt_deg = [float(v) for v in rng.uniform(-0.3, 0.3, 2)]
+    elif effect == "placement":
+        world.placement.enabled = True
+        world.placement.height_mm = sign() * float(rng.uniform(0.4, 1.2))
+        world.placement.tilt_deg = [float(v) for v in rng.uniform(-0.3, 0.3, 2)]
         strength = {
-            "height_mm": world.calibration.height_mm,
-            "tilt_deg": world.calibration.tilt_deg,
+            "height_mm": world.placement.height_mm,
+            "tilt_deg": world.placement.tilt_deg,
         }
     elif effect == "ink":
         world.ink.enabled = True

@@ -2,7 +2,7 @@
 
 It executes the run's robot writing program and returns what a scanner would
 see, with each unmodelled effect switchable (``conf/twin/``), one module each:
-``arm`` (the joint trajectory executed on a simulated Panda), ``calibration``
+``arm`` (the joint trajectory executed on a simulated Panda), ``placement``
 (the true paper plane), ``bristles`` (a bristle-level brush), ``ink`` (a
 reservoir that empties), ``paper`` (wet ink spreads, paper grain) and ``scan``
 (blur, noise, gamma, misregistration). ``marks`` is the brush when the hairs are

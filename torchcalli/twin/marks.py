@@ -23,6 +23,7 @@ from torchcalli.brush import SimpleBrush
 from torchcalli.canvas import Canvas
 from torchcalli.footprint import DISC, Footprint
 from torchcalli.render import SplatConfig, render_footprint
+from torchcalli.simulate import next_state
 from torchcalli.twin.ink import Reservoir, wetness, width_factor
 from torchcalli.twin.raster import Raster, StrokePath
 
@@ -49,7 +50,7 @@ def mark_outlines(fp: Footprint, states: torch.Tensor, brush):
     """
     disc = fp.shape == DISC or isinstance(brush, SimpleBrush)
     out = (fp.root[0], fp.direction[0], fp.width[0], fp.length[0])
-    return (*(t.double().numpy().copy() for t in out), disc, states[:, -1])
+    return (*(t.double().numpy().copy() for t in out), disc, next_state(states))
 
 
 def _chord(root, direction, width, u: np.ndarray) -> np.ndarray:

@@ -4,7 +4,7 @@ The world differs from the optimiser's model only through the effects that are
 switched on, each one module with its parameters in ``conf/twin/``:
 
     joint trajectory --arm--> executed brush tip (believed paper frame)
-        --calibration--> tip on the true paper --contact--> the point's path
+        --placement--> tip on the true paper --contact--> the point's path
         --brush (bristles or the model's), ink--> ink and dwell per stroke
         --paper--> the page --scan--> the image
 
@@ -29,13 +29,13 @@ from torch import Tensor
 from torchcalli.checks import as_config, check_ranges
 from torchcalli.errors import TorchcalliError
 from torchcalli.robot.program import APPROACH, DIP, LIFT, WRITE, check_on_sheet, paper_pose
-from torchcalli.twin import arm, bristles, calibration, contact, ink, marks, paper, scan
+from torchcalli.twin import arm, bristles, contact, ink, marks, paper, placement, scan
 from torchcalli.twin.raster import Raster, StrokePath
 
 __all__ = ["EFFECTS", "TwinConfig", "TwinScan", "as_twin_config", "stroke_paths", "write_twin"]
 
 #: The effects, in the order the world applies them.
-EFFECTS = ("arm", "calibration", "contact", "bristles", "ink", "paper", "scan")
+EFFECTS = ("arm", "placement", "contact", "bristles", "ink", "paper", "scan")
 #: Independent random streams, one per consumer, spawned from the seed in this order.
 _STREAMS = ("bristles", "ink", "paper", "scan", "captures", "contact")
 
@@ -47,16 +47,14 @@ class TwinConfig:
     Attributes:
         name: the preset's name, recorded in ``truth.json``.
         supersample: the world paints on a raster this many times finer than the scan.
-        arm, calibration, contact, bristles, ink, paper, scan: the effects, each with
+        arm, placement, contact, bristles, ink, paper, scan: the effects, each with
             ``enabled`` and its parameters (see their modules).
     """
 
     name: str = "ideal"
     supersample: int = 2
     arm: arm.ArmConfig = field(default_factory=arm.ArmConfig)
-    calibration: calibration.CalibrationConfig = field(
-        default_factory=calibration.CalibrationConfig
-    )
+    placement: placement.PlacementConfig = field(default_factory=placement.PlacementConfig)
     contact: contact.ContactConfig = field(default_factory=contact.ContactConfig)
     bristles: bristles.BristlesConfig = field(default_factory=bristles.BristlesConfig)
     ink: ink.InkConfig = field(default_factory=ink.InkConfig)
@@ -68,7 +66,7 @@ class TwinConfig:
         where known (it bounds the scan's shift)."""
         check_ranges("twin", self, {"supersample": (1, 8, True, True)}, integers=("supersample",))
         self.arm.check()
-        self.calibration.check()
+        self.placement.check()
         self.contact.check()
         self.bristles.check()
         self.ink.check()
@@ -207,7 +205,7 @@ def write_twin(result, cfg: TwinConfig | None = None, app=None, plan=None, seed:
     raster = Raster(
         size_mm=size_mm, pixels=int(app.canvas.eval_pixels), supersample=cfg.supersample
     )
-    true_tip = calibration.to_true_paper(tip, cfg.calibration, size_mm)
+    true_tip = placement.to_true_paper(tip, cfg.placement, size_mm)
     paths = stroke_paths(
         t_tip,
         true_tip,

@@ -1,4 +1,4 @@
-"""The ``calibration`` effect: the true paper plane is not where the program believes it.
+"""The ``placement`` effect: the true paper plane is not where the program believes it.
 
 The writing program places the paper frame from a calibration (a touch-off, a
 measured table height). The real sheet lies higher or lower, tilted, shifted and
@@ -16,12 +16,12 @@ import numpy as np
 
 from torchcalli.checks import check_enabled, check_ranges
 
-__all__ = ["CalibrationConfig", "to_true_paper"]
+__all__ = ["PlacementConfig", "to_true_paper"]
 
 
 @dataclass
-class CalibrationConfig:
-    """Where the true paper lies against the believed one (``twin.calibration``).
+class PlacementConfig:
+    """Where the true paper lies against the believed one (``twin.placement``).
 
     Attributes:
         enabled: False: the paper is where the program believes it.
@@ -42,15 +42,15 @@ class CalibrationConfig:
     rotation_deg: float = 0.0
 
     def check(self) -> None:
-        """Raise a one-line :class:`TorchcalliError` naming ``twin.calibration.<field>``.
+        """Raise a one-line :class:`TorchcalliError` naming ``twin.placement.<field>``.
 
         A mislaid sheet is off by millimetres: 20 mm is most of the brush's 30 mm hair
         (deeper, the handle would hit the paper; higher, the brush never reaches it),
         30 mm and 45 degrees a quarter of the box and more than a hand lays a sheet wrong.
         """
-        check_enabled("twin.calibration", self)
+        check_enabled("twin.placement", self)
         check_ranges(
-            "twin.calibration",
+            "twin.placement",
             self,
             {
                 "height_mm": (-20.0, 20.0, True, True, "mm"),
@@ -62,12 +62,12 @@ class CalibrationConfig:
         )
 
 
-def to_true_paper(points: np.ndarray, cfg: CalibrationConfig, size_mm: float) -> np.ndarray:
+def to_true_paper(points: np.ndarray, cfg: PlacementConfig, size_mm: float) -> np.ndarray:
     """Believed paper-frame points -> the true paper frame.
 
     Args:
         points: (K, 3) mm, x, y on the believed sheet, z commanded press depth.
-        cfg: the calibration error; disabled, the points are returned as they are.
+        cfg: the misplacement; disabled, the points are returned as they are.
         size_mm: side of the character box (tilt and rotation act about its centre).
     Returns:
         (K, 3) mm: x, y on the true sheet, z the true press depth.
