@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
 from bench_simulator import problems  # benchmarks/ is on sys.path as a script
@@ -23,23 +25,13 @@ from torchcalli.canvas import Canvas
 from torchcalli.effects import EffectBrush, get
 from torchcalli.simulate import render_jacobian
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root
+from tests.reference import ForwardMode  # noqa: E402  the forward-mode baseline, beside the tests
+
 SETS = {
     "footprint effects": {"width_scale": [1.1, 0.4], "touch_down": [2.0, 3.0]},
     "points and footprint effects": {"height_offset": [0.3], "width_scale": [1.1]},
 }
-
-
-class ForwardMode:
-    """The same brush without its tangents: render_jacobian takes torch.func.jvp."""
-
-    def __init__(self, brush):
-        self.brush, self.kind = brush, brush.kind
-
-    def initial_state(self, points):
-        return self.brush.initial_state(points)
-
-    def footprints(self, points, init_state=None):
-        return self.brush.footprints(points, init_state)
 
 
 def effect_values(name: str, first: list[float]) -> torch.Tensor:

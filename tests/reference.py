@@ -79,3 +79,17 @@ def relax_dense(target: Tensor, start: Tensor, k: float) -> Tensor:
     lower = torch.where(use, (1.0 - k) * full.pow(lag.clamp(min=0)), torch.zeros_like(full))
     carry = torch.full((m,), k, dtype=target.dtype, device=target.device).pow(i)
     return target @ lower.T + start[:, None] * carry
+
+
+class ForwardMode:
+    """A brush without tangents of its own: ``render_jacobian`` takes torch.func.jvp
+    through it, the reference of a brush's ``footprint_tangents``."""
+
+    def __init__(self, brush):
+        self.brush, self.kind = brush, brush.kind
+
+    def initial_state(self, points):
+        return self.brush.initial_state(points)
+
+    def footprints(self, points, init_state=None):
+        return self.brush.footprints(points, init_state)

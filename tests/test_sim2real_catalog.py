@@ -11,6 +11,7 @@ import torch
 from torch.autograd import gradcheck
 
 from tests.conftest import synthetic_strokes
+from tests.reference import ForwardMode
 from torchcalli.brush import DynamicBrushConfig, build_brush
 from torchcalli.canvas import Canvas
 from torchcalli.effects import (
@@ -769,6 +770,19 @@ def test_effect_brush_in_simulate(brush):
     torch.testing.assert_close(simulate(strokes, bled, canvas), wide, atol=0, rtol=0)
 
 
+def _two_problems():
+    """A 30 mm canvas of 24 px and two curved problems of orders 3 and 4, 16 samples."""
+    canvas = Canvas(size_mm=30.0, pixels=24)
+    batch = OrderBatch.build([3, 4], 16, dtype=F64)
+    nodes = torch.zeros(2, 3, 5, dtype=F64)
+    for b, n in enumerate([3, 4]):
+        tau = (1 - torch.cos(math.pi * torch.arange(n + 1, dtype=F64) / n)) / 2
+        nodes[b, 0, : n + 1] = 5 + 18 * tau
+        nodes[b, 1, : n + 1] = 8 + 10 * tau**2 + 3 * b
+        nodes[b, 2, : n + 1] = 2.0 + 0.6 * torch.sin(3 * tau)
+    return canvas, batch, nodes
+
+
 @pytest.mark.parametrize(
     "effects",
     [
@@ -782,14 +796,7 @@ def test_effect_brush_in_simulate(brush):
     ],
 )
 def test_effect_brush_jacobian_equals_finite_differences(brush, effects):
-    canvas = Canvas(size_mm=30.0, pixels=24)
-    batch = OrderBatch.build([3, 4], 16, dtype=F64)
-    nodes = torch.zeros(2, 3, 5, dtype=F64)
-    for b, n in enumerate([3, 4]):
-        tau = (1 - torch.cos(math.pi * torch.arange(n + 1, dtype=F64) / n)) / 2
-        nodes[b, 0, : n + 1] = 5 + 18 * tau
-        nodes[b, 1, : n + 1] = 8 + 10 * tau**2 + 3 * b
-        nodes[b, 2, : n + 1] = 2.0 + 0.6 * torch.sin(3 * tau)
+    canvas, batch, nodes = _two_problems()
     widened = EffectBrush(
         brush, [(get(name), values(name, **point)) for name, point in effects.items()], SPEED, 30.0
     )
@@ -873,31 +880,11 @@ def test_planning_with_ink_depletion_under_a_carrying_schedule(tmp_path):
     assert float(ink[1].sum()) < float(fresh[1].sum())  # the second stroke writes drier
 
 
-class _Opaque:
-    """A brush that writes no tangents of its own: render_jacobian takes torch.func.jvp."""
-
-    def __init__(self, brush):
-        self.brush, self.kind = brush, brush.kind
-
-    def initial_state(self, points):
-        return self.brush.initial_state(points)
-
-    def footprints(self, points, init_state=None):
-        return self.brush.footprints(points, init_state)
-
-
 @pytest.mark.parametrize("inner_tangents", [True, False])
 def test_effect_brush_fast_jacobian_equals_forward_mode(brush, inner_tangents, monkeypatch):
     """Planning with points and footprint effects keeps the brush's own tangents (counted),
     and gives the Jacobian forward mode through the whole composition gives."""
-    canvas = Canvas(size_mm=30.0, pixels=24)
-    batch = OrderBatch.build([3, 4], 16, dtype=F64)
-    nodes = torch.zeros(2, 3, 5, dtype=F64)
-    for b, n in enumerate([3, 4]):
-        tau = (1 - torch.cos(math.pi * torch.arange(n + 1, dtype=F64) / n)) / 2
-        nodes[b, 0, : n + 1] = 5 + 18 * tau
-        nodes[b, 1, : n + 1] = 8 + 10 * tau**2 + 3 * b
-        nodes[b, 2, : n + 1] = 2.0 + 0.6 * torch.sin(3 * tau)
+    canvas, batch, nodes = _two_problems()
     effects = {
         "height_offset": {"height_mm": 0.3, "tilt_x": 1.0},
         "path_lag": {"time_s": 0.05, "delay_s": 0.02},
@@ -905,7 +892,7 @@ def test_effect_brush_fast_jacobian_equals_forward_mode(brush, inner_tangents, m
         "touch_down": {"distance_mm": 2.0, "ramp_mm": 3.0},
         "mark_shift": {"along_mm": 0.7},
     }
-    inner = brush if inner_tangents else _Opaque(brush)
+    inner = brush if inner_tangents else ForwardMode(brush)
     planned = EffectBrush(
         inner, [(get(k), values(k, **v)) for k, v in effects.items()], SPEED, 30.0
     )
@@ -918,7 +905,7 @@ def test_effect_brush_fast_jacobian_equals_forward_mode(brush, inner_tangents, m
             lambda self, *a, **k: calls.append(1) or own(self, *a, **k),
         )
     images, jac = render_jacobian(nodes, batch, planned, canvas)
-    ref_images, ref_jac = render_jacobian(nodes, batch, _Opaque(planned), canvas)
+    ref_images, ref_jac = render_jacobian(nodes, batch, ForwardMode(planned), canvas)
     assert len(calls) == (1 if inner_tangents else 0)
     torch.testing.assert_close(images, ref_images, atol=1e-12, rtol=0)
     torch.testing.assert_close(jac, ref_jac, atol=1e-10, rtol=0)
