@@ -357,8 +357,8 @@ def test_width_profile_of_a_capsule_is_its_width(capsules, trajectories):
 
 
 def test_width_profile_of_a_disc_brush_stroke_is_its_diameter():
-    # render.py: a dense run of discs paints a band within about 2 % of the
-    # diameter (3 mm here); at 256 px its edge is sampled too coarsely for 0.1 mm
+    # the rasteriser (docs/how_it_works.md): a dense run of discs paints a band within
+    # about 2 % of the diameter (3 mm here); at 256 px its edge is too coarse for 0.1 mm
     z, pixels = 2.5, 512
     t = torch.linspace(0, 1, 100, dtype=torch.float64)
     line = torch.stack((20 + 80 * t, 40 + 30 * t, z + 0 * t), dim=1)  # 85 mm, slanted
