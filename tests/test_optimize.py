@@ -119,7 +119,7 @@ def test_strokes_are_batched_by_width_where_padding_costs_more_than_a_batch():
     from torchcalli.canvas import Canvas
     from torchcalli.chars import load_character
     from torchcalli.optimize.problems import stroke_breaks
-    from torchcalli.optimize.run import BATCH_COLUMNS, width_groups
+    from torchcalli.optimize.solve import BATCH_COLUMNS, width_groups
     from torchcalli.traj import ONE_PIECE, piece_columns
 
     opt = OptimizeConfig()
@@ -155,12 +155,12 @@ def test_batches_by_width_solve_what_one_padded_batch_solves(monkeypatch):
     # (every width its own batch: at this small size padding would cost less)
     from torchcalli.canvas import Canvas
     from torchcalli.chars import load_character
-    from torchcalli.optimize import run
+    from torchcalli.optimize import solve
 
-    monkeypatch.setattr(run, "BATCH_COLUMNS", 0)
+    monkeypatch.setattr(solve, "BATCH_COLUMNS", 0)
     cfg = small(dtype="float64")
     medians = load_character("写").medians_mm(Canvas(size_mm=120.0, pixels=64))
-    assert len(run.width_groups(medians, cfg.optimize)) > 1
+    assert len(solve.width_groups(medians, cfg.optimize)) > 1
     grouped = optimize_character("写", cfg)
     cfg.optimize.batch_by_width = False
     padded = optimize_character("写", cfg)

@@ -9,7 +9,7 @@ final pixel error wins (paper, section V-E). One module a concept:
 - :mod:`~torchcalli.optimize.problems`: the (stroke, order) problems and their bounds;
 - :mod:`~torchcalli.optimize.objective`: their residual and Jacobian;
 - :mod:`~torchcalli.optimize.progress`: log lines and TensorBoard cost curves;
-- :mod:`~torchcalli.optimize.run`: the solve of every character, the best order kept;
+- :mod:`~torchcalli.optimize.solve`: the solve of every character, the best order kept;
 - :mod:`~torchcalli.optimize.result`: :class:`Result` and its file format;
 - :mod:`~torchcalli.optimize.evaluate`: the strokes drawn again and scored;
 - :mod:`~torchcalli.optimize.metrics`: :func:`iou` and :func:`composite`.
@@ -21,7 +21,7 @@ from torchcalli.optimize.evaluate import render_result
 from torchcalli.optimize.metrics import composite, iou
 from torchcalli.optimize.problems import ProblemSet, character_problems
 from torchcalli.optimize.result import Result
-from torchcalli.optimize.run import (
+from torchcalli.optimize.solve import (
     initial_result,
     optimize_character,
     optimize_characters,
