@@ -313,14 +313,15 @@ class EffectBrush:
                 points = effect.points(points, theta, written)
         return points
 
-    def _laid(self, fp: Footprint, executed: Tensor, written: Written):
-        """The marks the ``footprint`` effects make of the brush's, and the load used by
-        each sample since the dip (the carried load where no effect spends any)."""
-        spent = written.carried_mm2[:, None].expand(executed.shape[:2])
+    def _laid(self, fp: Footprint, executed: Tensor, written: Written, spend: bool = False):
+        """The marks the ``footprint`` effects make of the brush's and, with ``spend``, the
+        load used by each sample since the dip (the carried load where no effect spends
+        any; None without): the derivatives need the marks only."""
+        spent = written.carried_mm2[:, None].expand(executed.shape[:2]) if spend else None
         for effect, values in self.effects:
             if effect.stage == "footprint":
                 theta = values.to(executed)[None].expand(executed.shape[0], -1)
-                used = effect.spent(fp, executed, theta, written)
+                used = effect.spent(fp, executed, theta, written) if spend else None
                 spent = spent if used is None else used
                 fp = effect.footprint(fp, executed, theta, written)
         return fp, spent
@@ -330,7 +331,7 @@ class EffectBrush:
         inner, written = self._split(points, init_state)
         executed = self._executed(points, written)
         fp, states = self.brush.footprints(executed, inner)
-        fp, spent = self._laid(fp, executed, written)
+        fp, spent = self._laid(fp, executed, written, spend=True)
         return fp, torch.cat((states, spent[..., None].to(states)), dim=-1)
 
     def footprint_tangents(
@@ -351,7 +352,8 @@ class EffectBrush:
             shape = []
 
             def marks_of(p: Tensor):
-                fp = self.footprints(p, init_state)[0]
+                executed = self._executed(p, written)
+                fp = self._laid(self.brush.footprints(executed, inner)[0], executed, written)[0]
                 shape.append(fp.shape)
                 return tuple(getattr(fp, f) for f in fields)
 
