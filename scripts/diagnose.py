@@ -51,7 +51,6 @@ error prints one line and exits 2, with nothing written.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 from torchcalli.cli import prepare_argv, quiet_hydra, run_hydra, user_errors
 from torchcalli.jobs import DiagnoseJobConfig
@@ -62,7 +61,7 @@ quiet_hydra()  # this job writes only its own outputs: no Hydra run folder, no l
 
 import hydra
 from hydra.utils import to_absolute_path
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from torchcalli.errors import TorchcalliError
 from torchcalli.io import atomic_dir, check_output_dir
@@ -82,78 +81,74 @@ def _path(value: str | None, key: str) -> Path:
     return Path(to_absolute_path(str(value)))
 
 
-def _listed(value: Any) -> Any:
-    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
-
-
 @hydra.main(version_base="1.3", config_path="../conf", config_name="diagnose")
 @user_errors
 def main(cfg: DictConfig) -> None:
-    settings = read_job("diagnose", cfg).diagnose
+    job: DiagnoseJobConfig = read_job("diagnose", cfg)  # every setting, before any work
     given = None
-    if cfg.effects and not cfg.fit:
+    if job.effects and not job.fit:
         raise TorchcalliError("effects=... needs fit=true: the given effects apply to each fit")
-    if cfg.effects:
+    if job.effects:
         from torchcalli.effects import load_effects
 
-        given = load_effects(_path(cfg.effects, "effects"))
-    if cfg.scans:
-        if cfg.run_dir or cfg.char or cfg.simulated or cfg.observed or cfg.rescans:
+        given = load_effects(_path(job.effects, "effects"))
+    if job.scans:
+        if job.run_dir or job.char or job.simulated or job.observed or job.rescans:
             raise TorchcalliError("give scans=SCANS.yaml alone: its entries name their scans")
         from torchcalli.sim2real.decompose import read_entries
 
-        scans = _path(cfg.scans, "scans")
+        scans = _path(job.scans, "scans")
         default = Path("outputs") / "diagnose" / scans.stem
-        entries_multi(read_entries(scans), cfg, settings, default, given)
+        entries_multi(read_entries(scans), job, default, given)
         return
-    if cfg.run_dir and (cfg.char or cfg.simulated):
+    if job.run_dir and (job.char or job.simulated):
         raise TorchcalliError("give either run_dir=DIR or char=... simulated=SIM, not both")
-    if not cfg.run_dir and not cfg.char:
+    if not job.run_dir and not job.char:
         raise TorchcalliError("give run_dir=DIR, or char=... simulated=SIM for a real scan")
-    observed = _listed(cfg.observed)
+    observed = job.observed
     if isinstance(observed, list) and len(observed) == 1:
         observed = observed[0]
-    if isinstance(observed, list) or cfg.rescans:
+    if isinstance(observed, list) or job.rescans:
         from torchcalli.sim2real.decompose import make_entry
 
-        item = {"observed": observed, "rescans": _listed(cfg.rescans)}
-        if cfg.run_dir:
+        item = {"observed": observed, "rescans": job.rescans}
+        if job.run_dir:
             from torchcalli.pipeline import load_run
 
             item |= {
-                "run_dir": str(cfg.run_dir),
-                "char": load_run(_path(cfg.run_dir, "run_dir"))[0].char,
+                "run_dir": str(job.run_dir),
+                "char": load_run(_path(job.run_dir, "run_dir"))[0].char,
             }
         else:
-            item |= {"simulated": _path(cfg.simulated, "simulated"), "char": str(cfg.char)}
+            item |= {"simulated": _path(job.simulated, "simulated"), "char": str(job.char)}
         entry = make_entry(item, Path(to_absolute_path(".")), 0)
         default = Path("outputs") / "diagnose" / f"{entry.char}-{entry.observed[0].stem}"
-        entries_multi([entry], cfg, settings, default, given)
+        entries_multi([entry], job, default, given)
         return
-    single(cfg, settings, _path(observed, "observed"), given)
+    single(job, _path(observed, "observed"), given)
 
 
-def single(cfg: DictConfig, settings: DiagnoseConfig, scan: Path, given: list | None) -> None:
+def single(job: DiagnoseJobConfig, scan: Path, given: list | None) -> None:
     """One scan: today's diagnosis folder, with its decomposition."""
     from torchcalli.sim2real.decompose import decompose, register_scans
     from torchcalli.sim2real.diagnose import diagnose, simulated_ink
     from torchcalli.sim2real.report import write_diagnosis
     from torchcalli.sim2real.scan import load_scan, resample
 
-    key = "out_dir" if cfg.out_dir else "the default out_dir"
-    if cfg.run_dir:  # DIR/diagnosis, or out_dir: a diagnosis folder
-        run_dir = _path(cfg.run_dir, "run_dir")
-        out = Path(to_absolute_path(cfg.out_dir)) if cfg.out_dir else run_dir / "diagnosis"
+    key = "out_dir" if job.out_dir else "the default out_dir"
+    if job.run_dir:  # DIR/diagnosis, or out_dir: a diagnosis folder
+        run_dir = _path(job.run_dir, "run_dir")
+        out = Path(to_absolute_path(job.out_dir)) if job.out_dir else run_dir / "diagnosis"
         check_output_dir(out, DIAGNOSIS, key)
     else:  # out_dir: the recovered run with its diagnosis
         from torchcalli.chars import load_character
 
-        character = load_character(str(cfg.char))
+        character = load_character(str(job.char))
         default = Path("outputs") / "diagnose" / f"{character.char}-{scan.stem}"
-        out = Path(to_absolute_path(cfg.out_dir or str(default)))
+        out = Path(to_absolute_path(job.out_dir or str(default)))
         check_output_dir(out, RECOVERED, key)
     observed = load_scan(scan)
-    if cfg.run_dir:
+    if job.run_dir:
         from torchcalli.pipeline import load_run
 
         result, app = load_run(run_dir)
@@ -163,25 +158,25 @@ def single(cfg: DictConfig, settings: DiagnoseConfig, scan: Path, given: list | 
         from torchcalli.config import AppConfig
         from torchcalli.sim2real.diagnose import recover_trajectory
 
-        simulated = load_scan(_path(cfg.simulated, "simulated"))
+        simulated = load_scan(_path(job.simulated, "simulated"))
         app = AppConfig(char=character.char, tensorboard=False)
         reference = resample(simulated, int(app.canvas.eval_pixels))
         result, reg = recover_trajectory(character, simulated, app)
         recovered = (character, reg)
-    diagnosis = diagnose(result, app, observed, settings, given)
+    diagnosis = diagnose(result, app, observed, job.diagnose, given)
     raw, registered, _ = register_scans(
         [observed], reference, float(app.canvas.size_mm), result.char, [str(scan)]
     )
     diagnosis.report["decomposition"] = decompose(reference, raw, registered, [0]).to_dict()
     if recovered is None:
-        write_diagnosis(out, diagnosis, tensorboard=bool(cfg.tensorboard), key=key)
+        write_diagnosis(out, diagnosis, tensorboard=bool(job.tensorboard), key=key)
         where = out
     else:
         character, reg = recovered
 
         def fill(tmp: Path) -> None:
             _write_run(tmp, result, character, app)
-            write_diagnosis(tmp / "diagnosis", diagnosis, tensorboard=bool(cfg.tensorboard))
+            write_diagnosis(tmp / "diagnosis", diagnosis, tensorboard=bool(job.tensorboard))
 
         atomic_dir(out, fill, RECOVERED, key)
         where = out / "diagnosis"
@@ -215,7 +210,10 @@ def _write_run(folder: Path, result, character, app) -> None:
 
 
 def entries_multi(
-    entries: list, cfg: DictConfig, settings: DiagnoseConfig, default: Path, given: list | None
+    entries: list,
+    job: DiagnoseJobConfig,
+    default: Path,
+    given: list | None,
 ) -> None:
     """Several scans and entries: the decomposition of each, and each scan's diagnosis."""
     import time
@@ -225,22 +223,22 @@ def entries_multi(
     from torchcalli.sim2real.report import write_decomposition
 
     t0 = time.perf_counter()
-    key = "out_dir" if cfg.out_dir else "the default out_dir"
-    out = Path(to_absolute_path(cfg.out_dir or str(default)))
+    key = "out_dir" if job.out_dir else "the default out_dir"
+    out = Path(to_absolute_path(job.out_dir or str(default)))
     check_output_dir(out, RECOVERED, key)
     prepared = [prepare(e) for e in entries]  # every scan read, checked and registered
     rows, written = [], []
     for p in prepared:
         diagnoses = []
-        if cfg.fit:
+        if job.fit:
             result, app, character = p.run()
             for path, scan in zip(p.entry.observed, p.scans, strict=True):
-                diagnoses.append((path, diagnose(result, app, scan, settings, given)))
+                diagnoses.append((path, diagnose(result, app, scan, job.diagnose, given)))
         else:
             result = app = character = None
         rows.append(p.summary([(path, d.report) for path, d in diagnoses]))
         written.append((p, result, app, character, diagnoses))
-    shared = _shared([(p.entry.char, d) for p, *_, ds in written for _, d in ds], settings)
+    shared = _shared([(p.entry.char, d) for p, *_, ds in written for _, d in ds], job.diagnose)
     if shared is not None:  # each scan's shrink under the effects fitted on other characters
         scan_rows = [d for row in rows for d in row["diagnoses"]]
         for d, held in zip(scan_rows, shared["scans"], strict=True):
@@ -262,7 +260,7 @@ def entries_multi(
             if diagnoses and p.entry.simulated is not None:
                 _write_run(folder, result, character, app)
             for name, (_, d) in zip(p.folders()[: len(diagnoses)], diagnoses, strict=True):
-                write_diagnosis(folder / name, d, tensorboard=bool(cfg.tensorboard))
+                write_diagnosis(folder / name, d, tensorboard=bool(job.tensorboard))
         write_decomposition(tmp, summary)
         if shared is not None:
             from torchcalli.effects import save_effects
