@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -20,7 +21,7 @@ from tests.conftest import REPO, synthetic_strokes
 from torchcalli.canvas import Canvas
 from torchcalli.errors import TorchcalliError
 from torchcalli.optimize import Result
-from torchcalli.robot.config import RobotConfig
+from torchcalli.robot.config import RobotConfig, TouchConfig
 from torchcalli.robot.export import FILES, write_robot_outputs
 from torchcalli.robot.program import (
     APPROACH,
@@ -97,16 +98,45 @@ def test_speeds_and_spacing():
     seg = program.segment[1:]
     assert bool((dt > 0).all())
     for label, speed in [
-        (WRITE, Schedule.build(3).write_speed_mm_s),
         (TRANSIT, cfg.motion.transit_speed_mm_s),
-        (APPROACH, cfg.motion.approach_speed_mm_s),
-        (LIFT, cfg.motion.approach_speed_mm_s),
+        (APPROACH, cfg.descent.speed_mm_s),
+        (LIFT, cfg.lift.speed_mm_s),
     ]:
         assert torch.allclose(
             ds[seg == label] / dt[seg == label], torch.tensor(speed, dtype=torch.float64)
         )
+    # strokes: from rest to rest at most at the writing speed, as the schedule times them
+    schedule = Schedule.build(3)
+    writing = ds[seg == WRITE] / dt[seg == WRITE]
+    assert float(writing.max()) <= schedule.write_speed_mm_s + 1e-9
+    assert float(writing.min()) < 0.5 * schedule.write_speed_mm_s  # the ramps from rest
     assert float(ds[seg != WRITE].max()) <= cfg.motion.step_mm + 1e-9
     assert program.duration == pytest.approx(float(program.t[-1]))
+
+
+def test_descent_and_lift_have_their_own_speeds_and_dwells():
+    """robot.descent / robot.lift: fast to touch_height_mm over the paper, slow nearer
+    it, and at rest on the stroke's first and last samples for their dwells."""
+    touch = TouchConfig(speed_mm_s=40.0, touch_speed_mm_s=4.0, touch_height_mm=3.0, dwell_s=0.25)
+    cfg = RobotConfig(descent=touch, lift=dataclasses.replace(touch, dwell_s=0.1))
+    stroke = synthetic_strokes()[0]
+    program = build_program([stroke], cfg)
+    runs = {seg: (a, b) for a, b, seg, st in program.runs() if st == 0 and seg in (APPROACH, LIFT)}
+    for seg, dwell, first in ((APPROACH, 0.25, False), (LIFT, 0.1, True)):
+        a, b = runs[seg]
+        z = program.position_paper[a - 1 : b, 2]
+        dt = program.t[a:b] - program.t[a - 1 : b - 1]
+        dz = (z[1:] - z[:-1]).abs()
+        still = dz < 1e-12
+        assert int(still.sum()) == 1 and float(dt[still][0]) == pytest.approx(dwell)
+        assert bool(still[0]) == first  # the lift waits first, the descent last
+        speed = dz[~still] / dt[~still]
+        near = torch.minimum(z[1:], z[:-1])[~still] > -3.0 - 1e-9  # a step within 3 mm of it
+        assert torch.allclose(speed[near], torch.tensor(4.0, dtype=torch.float64))
+        assert torch.allclose(speed[~near], torch.tensor(40.0, dtype=torch.float64))
+    with pytest.raises(TorchcalliError, match=r"robot.descent.touch_speed_mm_s"):
+        bad = RobotConfig(descent=TouchConfig(touch_speed_mm_s=0.0))
+        build_program([stroke], bad)
 
 
 def test_dip_presses_then_wipes_with_shrinking_extent():

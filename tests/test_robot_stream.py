@@ -27,6 +27,7 @@ from torchcalli.robot.stream import (
     check_path,
     check_stream,
     stream_limits,
+    stroke_times,
     time_stream,
 )
 from torchcalli.robot.urdf import load_robot
@@ -142,10 +143,27 @@ def test_plan_stream_reports_the_checks(planned, model, cfg):
     assert summary["max_fraction"]["jerk"] <= 0.9
     assert summary["max_path_error_mm"] < cfg.stream.path_tolerance_mm
     assert summary["checked_samples"] > 0 and summary["min_brush_clearance_mm"] > 20
-    # the L slows for its corner and ramps at its ends under the tip's acceleration
-    # limit (100 mm/s^2): reported, 4.4 s for the planned 4.0 s
+    # the schedule already ramps the L from rest and slows it for its corner under the
+    # tip's acceleration cap, so the stream nearly keeps its times: 4.45 s for the
+    # planned 4.30 s (measured; before the schedule ramped, 4.4 s for a planned 4.0 s)
     (slower,) = summary["strokes_slower_than_schedule"]
-    assert slower["stroke"] == 0 and 1.0 < slower["timed_s"] / slower["planned_s"] < 1.2
+    assert slower["stroke"] == 0 and 1.0 < slower["timed_s"] / slower["planned_s"] < 1.05
+    assert 0.0 < summary["max_time_off_schedule_s"] < 0.16
+
+
+def test_the_stream_writes_at_the_results_times(stream, planned):
+    """Result.times are the robot's: the stream reaches each sample of a stroke at the
+    schedule's time to within 0.05 s before a sharp corner (its start: the speed filter
+    and the spline's ramp from rest) and within 0.16 s after it (measured 0.047 and
+    0.149 s on the L: the spline turns tighter than the samples)."""
+    program, _ = planned
+    (timed,) = stroke_times(stream, program)
+    schedule = Schedule.build(1, ScheduleConfig(dip_every=0))
+    expected = schedule.times(corner_stroke()[None])[0].numpy()
+    assert timed.shape == expected.shape and timed[0] == 0.0
+    off = timed - expected
+    assert np.all(off > -0.005) and off.max() < 0.16
+    assert abs(off[40]) < 0.05  # before the corner
 
 
 def transit_stream(model, cfg, start_paper_mm, end_paper_mm) -> JointStream:
@@ -297,3 +315,29 @@ def test_a_tighter_jerk_limit_slows_the_pieces_the_filter_cannot_smooth(planned,
     assert max(report["jerk"]) <= 0.9
     default = time_stream(program, q.numpy(), model, cfg)
     assert stream.duration > default.duration
+
+
+def test_the_descent_touches_slowly_and_rests_before_the_stroke(cfg, model):
+    """robot.descent: the stream meets the paper at the touch speed at most and stays at
+    rest on the stroke's first sample for the dwell; the stroke's times start after it."""
+    touch = dataclasses.replace(cfg.descent, touch_speed_mm_s=2.0, dwell_s=0.3)
+    slow = dataclasses.replace(cfg, descent=touch)
+    home_tip = model.fk(model.home[None])[0, :3, 3]
+    schedule = Schedule.build(1, ScheduleConfig(dip_every=0))
+    program = build_program([corner_stroke()], slow, start_mm=home_tip, schedule=schedule)
+    q = plan_joints(program, model, slow.ik).q
+    stream, summary = plan_stream(program, q, model, slow)
+    assert summary["max_fraction"]["jerk"] <= 0.9
+    descent = np.flatnonzero((stream.segment == APPROACH) & (stream.stroke == 0))
+    tip = model.fk(torch.from_numpy(stream.q[descent]))[:, :3, 3].numpy()
+    pose = paper_pose(slow.paper).numpy()
+    z = (tip - pose[:3, 3]) @ pose[:3, 2]  # paper z: the press depth
+    speed = np.abs(np.diff(z)) * stream.rate_hz
+    near = (z[1:] > -touch.touch_height_mm + 0.05) & (z[:-1] > -touch.touch_height_mm + 0.05)
+    assert speed[near].max() <= 2.0 * 1.01 and speed.max() > 5.0
+    # at rest on the first sample for the dwell, then the stroke
+    first = corner_stroke()[0].numpy() @ pose[:3, :3].T + pose[:3, 3]
+    resting = np.linalg.norm(tip - first, axis=1) < 1e-3
+    assert resting.sum() >= 0.3 * stream.rate_hz
+    (timed,) = stroke_times(stream, program)
+    assert abs(timed[-1] - schedule.times(corner_stroke()[None])[0, -1].item()) < 0.15

@@ -55,7 +55,7 @@ def test_a_calibrated_brush_and_the_schedule_survive_without_hydra(tmp_path):
     assert not (tmp_path / ".hydra").exists()
     result, loaded = pipeline.load_run(tmp_path)
     assert result.brush == DynamicBrushConfig(**CALIBRATED) and loaded.brush == result.brush
-    assert result.schedule == Schedule(dipped=(True, False), write_speed_mm_s=30.0)
+    assert result.schedule == Schedule((True, False), 30.0, write_acceleration_mm_s2=100.0)
     again = Result.load(tmp_path / "result.pt")
     assert again.brush == result.brush and again.schedule == result.schedule
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -31,8 +33,40 @@ def test_dips_from_the_config():
 
 def test_times_are_the_3d_arc_length_at_the_writing_speed():
     pts = torch.tensor([[[0.0, 0.0, 0.0], [3.0, 4.0, 0.0], [3.0, 4.0, 2.0]]])
-    t = Schedule.build(1, ScheduleConfig(write_speed_mm_s=5.0)).times(pts)
+    constant = ScheduleConfig(write_speed_mm_s=5.0, write_acceleration_mm_s2=None)
+    t = Schedule.build(1, constant).times(pts)
     torch.testing.assert_close(t, torch.tensor([[0.0, 1.0, 1.4]]))
+
+
+def test_times_ramp_from_rest_and_slow_for_turns():
+    """With an acceleration cap: a straight stroke takes the trapezoid's time, a turn
+    of radius r is rounded at no more than sqrt(a r), and time only grows."""
+    schedule = Schedule.build(1, ScheduleConfig(write_speed_mm_s=20.0))
+    a = schedule.write_acceleration_mm_s2
+    line = torch.zeros(1, 401, 3, dtype=torch.float64)
+    line[0, :, 0] = torch.linspace(0.0, 40.0, 401)
+    t = schedule.times(line)[0]
+    assert float(t[-1]) == pytest.approx(40.0 / 20.0 + 20.0 / a, rel=1e-9)
+    # the ramp: s = a t^2 / 2 until the writing speed
+    torch.testing.assert_close(t[:11], (2 * line[0, :11, 0] / a).sqrt(), rtol=1e-9, atol=1e-12)
+    # a circle of radius 2 mm: v^2 / r = a
+    angle = torch.linspace(0.0, 2 * math.pi, 2001, dtype=torch.float64)
+    circle = torch.stack((2 * angle.cos(), 2 * angle.sin(), torch.zeros_like(angle)), -1)[None]
+    t = schedule.times(circle)[0]
+    speed = (circle[0, 1:] - circle[0, :-1]).norm(dim=-1) / t.diff()
+    assert float(speed[900:1100].mean()) == pytest.approx(math.sqrt(a * 2.0), rel=1e-3)
+    constant = Schedule(dipped=(True,), write_speed_mm_s=20.0)
+    assert bool((t >= constant.times(circle)[0] - 1e-12).all())
+    # differentiable where the lag effects need it
+    pts = circle.clone().requires_grad_(True)
+    schedule.times(pts).sum().backward()
+    assert bool(torch.isfinite(pts.grad).all())
+    # a saved schedule keeps its cap; one of an older version has none (constant speed)
+    assert Schedule.from_dict(schedule.to_dict()) == schedule
+    old = {"dipped": [True], "write_speed_mm_s": 20.0}
+    assert Schedule.from_dict(old).write_acceleration_mm_s2 is None
+    with pytest.raises(TorchcalliError, match="write_acceleration_mm_s2"):
+        Schedule.build(1, ScheduleConfig(write_acceleration_mm_s2=0.0))
 
 
 @pytest.fixture(scope="module")

@@ -54,7 +54,7 @@ def run():
         as_brush(app.brush),
         Canvas(size_mm=app.canvas.size_mm, pixels=app.canvas.eval_pixels),
         app.splat,
-        app.robot.motion.approach_speed_mm_s,
+        app.robot.descent.touch_speed,
     )
     return result, app, world
 
@@ -137,11 +137,6 @@ MISSED = {
         "two lags of 0.4 s in series with the height, from rest, leave 大 at IoU 0.986 with "
         "the simulation, above none's 0.985, and no effect shrinks the gap by 80 % "
         "(path_lag's fits end at 0.055 s, -9 % held out): verdict none"
-    ),
-    "lag first iso height rest": (
-        "a first-order lag of 0.18 s (3.6 mm at 20 mm/s) with the height: path_lag's fits "
-        "from 0.05, 0.15 and 0.3 s all end away from it (4 % held-out shrink); paper_bleed "
-        "takes the verdict at 30 %"
     ),
 }
 MISNAMED = {"sheet offset": WIDENED, "bleed blur": BLURRED}

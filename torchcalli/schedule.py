@@ -4,8 +4,10 @@ One fact, read by everyone who needs it: the optimiser (which strokes start from
 a freshly dipped brush and which carry the previous stroke's brush state), the
 simulation, the robot's writing program (where it goes to the ink stone, how fast
 it writes) and the writing twin. Times follow the 3-D path of the brush tip at
-the writing speed, as the robot executes it (paper, "Improving the Sim2Real Gap":
-a slow, constant end-effector speed).
+the writing speed (paper, "Improving the Sim2Real Gap": a slow, constant
+end-effector speed), as the robot's 1 kHz stream writes it: from rest to rest, the
+tip's acceleration along the path and around its turns at most the schedule's, so
+the optimiser's brush sees the speeds the robot writes at.
 """
 
 from __future__ import annotations
@@ -25,19 +27,49 @@ __all__ = ["MIN_STEP_MM", "Schedule", "ScheduleConfig", "sample_times", "saved_s
 MIN_STEP_MM = 1e-3
 
 
-def sample_times(points: Tensor, speed_mm_s: float) -> Tensor:
-    """Time stamps of dense samples written at a constant tip speed.
+def sample_times(
+    points: Tensor, speed_mm_s: float, acceleration_mm_s2: float | None = None
+) -> Tensor:
+    """Time stamps of dense samples written at a tip speed of at most ``speed_mm_s``.
 
     Args:
         points: (..., M, 3) mm.
         speed_mm_s: tip speed along the 3-D path.
+        acceleration_mm_s2: None: the constant speed throughout. Else the path starts
+            and ends at rest and the tip's acceleration along the path, and its
+            centripetal acceleration v^2 theta / ds at each turn of theta over the
+            steps ds beside it, are at most this: the time-optimal speed under both
+            caps (the forward-backward pass of velocity profiles, as cumulative minima).
     Returns:
-        (..., M) s from the first sample: 3-D arc length, each step at least
-        MIN_STEP_MM, over the speed (the robot's writing program uses the same rule).
+        (..., M) s from the first sample, each step at least MIN_STEP_MM long (the
+        robot's writing program times its strokes by the same rule).
     """
-    step = (points[..., 1:, :] - points[..., :-1, :]).norm(dim=-1).clamp_min(MIN_STEP_MM)
+    delta = points[..., 1:, :] - points[..., :-1, :]
+    step = delta.norm(dim=-1).clamp_min(MIN_STEP_MM)
     zero = torch.zeros_like(step[..., :1])
-    return torch.cat((zero, step.cumsum(-1)), dim=-1) / speed_mm_s
+    arc = torch.cat((zero, step.cumsum(-1)), dim=-1)
+    if acceleration_mm_s2 is None:
+        return arc / speed_mm_s
+    a, v2 = float(acceleration_mm_s2), float(speed_mm_s) ** 2
+    # v^2 cap per sample: the speed, the turns', and rest at both ends
+    before, after = delta[..., :-1, :], delta[..., 1:, :]
+    cross = torch.linalg.cross(before, after).norm(dim=-1)
+    turn = torch.atan2(cross, (before * after).sum(-1))  # (..., M - 2) rad
+    half = 0.5 * (step[..., :-1] + step[..., 1:])
+    inner = (a * half / turn.clamp_min(1e-9)).clamp_max(v2)
+    cap = torch.cat((zero, inner, zero), dim=-1)
+    # v_i^2 <= min_j cap_j + 2 a |s_i - s_j|: from every sample before and every after
+    ahead = 2 * a * arc + torch.cummin(cap - 2 * a * arc, dim=-1).values
+    back = (cap + 2 * a * arc).flip(-1)
+    behind = torch.cummin(back, dim=-1).values.flip(-1) - 2 * a * arc
+    v2_at = torch.minimum(ahead, behind).clamp_min(0.0)
+    v0, v1 = v2_at[..., :-1], v2_at[..., 1:]
+    # each step at full acceleration up to its peak speed u, then cruise, then down
+    top = torch.minimum((0.5 * (v0 + v1) + a * step).clamp_min(1e-18), torch.tensor(v2)).sqrt()
+    v0, v1 = v0.clamp_min(1e-18).sqrt(), v1.clamp_min(1e-18).sqrt()
+    cruise = step - (2 * top**2 - v0**2 - v1**2) / (2 * a)
+    dt = (2 * top - v0 - v1) / a + cruise.clamp_min(0.0) / top
+    return torch.cat((zero, dt.cumsum(-1)), dim=-1)
 
 
 @dataclass
@@ -50,10 +82,16 @@ class ScheduleConfig:
             later stroke starts from the previous stroke's final brush state).
         write_speed_mm_s: speed of the brush tip along its 3-D path while writing
             (the paper: "relatively slow end-effector velocity").
+        write_acceleration_mm_s2: the tip's acceleration while writing, from rest at a
+            stroke's start, around its turns and to rest at its end (see
+            :func:`sample_times`); the robot's stream holds strokes to it, so its
+            joint servo follows the stops and sharp corners. null: the constant speed
+            from the first sample to the last (what a result of an older version holds).
     """
 
     dip_every: int = 1
     write_speed_mm_s: float = 20.0
+    write_acceleration_mm_s2: float | None = 100.0
 
     def check(self) -> None:
         """Raise a one-line :class:`TorchcalliError` naming ``schedule.<field>``; the
@@ -64,8 +102,10 @@ class ScheduleConfig:
             {
                 "dip_every": (0, 10_000, True, True, "strokes (0: dip once)"),
                 "write_speed_mm_s": (0.0, 1000.0, False, True, "mm/s"),
+                "write_acceleration_mm_s2": (0.0, 1e5, False, True, "mm/s^2"),
             },
             integers=("dip_every",),
+            optional=("write_acceleration_mm_s2",),
         )
 
 
@@ -77,10 +117,12 @@ class Schedule:
         dipped: S booleans, the brush is dipped in ink right before stroke s
             (always True for the first stroke: the brush starts loaded).
         write_speed_mm_s: tip speed along the 3-D path while writing.
+        write_acceleration_mm_s2: the tip's acceleration cap (None: constant speed).
     """
 
     dipped: tuple[bool, ...]
     write_speed_mm_s: float = 20.0
+    write_acceleration_mm_s2: float | None = None
 
     @classmethod
     def build(cls, strokes: int, cfg: ScheduleConfig | None = None) -> Schedule:
@@ -89,7 +131,12 @@ class Schedule:
         cfg.check()
         every = int(cfg.dip_every)
         dipped = tuple(s == 0 or (every > 0 and s % every == 0) for s in range(int(strokes)))
-        return cls(dipped=dipped, write_speed_mm_s=float(cfg.write_speed_mm_s))
+        accel = cfg.write_acceleration_mm_s2
+        return cls(
+            dipped=dipped,
+            write_speed_mm_s=float(cfg.write_speed_mm_s),
+            write_acceleration_mm_s2=None if accel is None else float(accel),
+        )
 
     def __len__(self) -> int:
         return len(self.dipped)
@@ -112,14 +159,19 @@ class Schedule:
         Args:
             points: (S, M, 3) mm dense trajectory.
         Returns:
-            (S, M) s: 3-D arc length (each step at least MIN_STEP_MM) over the
-            writing speed; the robot's writing program uses the same rule.
+            (S, M) s: :func:`sample_times` at the writing speed and acceleration; the
+            robot's writing program uses the same rule.
         """
-        return sample_times(points, self.write_speed_mm_s)
+        return sample_times(points, self.write_speed_mm_s, self.write_acceleration_mm_s2)
 
     def to_dict(self) -> dict:
-        """Plain JSON: ``{"dipped": [...], "write_speed_mm_s": v}``."""
-        return {"dipped": list(self.dipped), "write_speed_mm_s": self.write_speed_mm_s}
+        """Plain JSON: ``{"dipped": [...], "write_speed_mm_s": v,
+        "write_acceleration_mm_s2": a or None}``."""
+        return {
+            "dipped": list(self.dipped),
+            "write_speed_mm_s": self.write_speed_mm_s,
+            "write_acceleration_mm_s2": self.write_acceleration_mm_s2,
+        }
 
     @classmethod
     def from_dict(cls, data: dict) -> Schedule:
@@ -127,11 +179,14 @@ class Schedule:
         try:
             dipped = tuple(bool(v) for v in data["dipped"])
             speed = float(data["write_speed_mm_s"])
-        except (KeyError, TypeError, ValueError):
+            accel = data.get("write_acceleration_mm_s2")  # older results: constant speed
+            accel = None if accel is None else float(accel)
+        except (KeyError, TypeError, ValueError, AttributeError):
             raise TorchcalliError(f"not a writing schedule: {data!r}") from None
-        if not dipped or not (math.isfinite(speed) and speed > 0):
+        good = [speed] if accel is None else [speed, accel]
+        if not dipped or not all(math.isfinite(v) and v > 0 for v in good):
             raise TorchcalliError(f"not a writing schedule: {data!r}")
-        return cls(dipped=dipped, write_speed_mm_s=speed)
+        return cls(dipped=dipped, write_speed_mm_s=speed, write_acceleration_mm_s2=accel)
 
 
 def saved_schedule(data: dict) -> Schedule | None:

@@ -32,6 +32,7 @@ from torchcalli.checks import is_number
 from torchcalli.errors import TorchcalliError, first_line
 from torchcalli.footprint import Footprint
 from torchcalli.robot.config import RobotConfig
+from torchcalli.schedule import sample_times
 
 __all__ = [
     "CATALOG",
@@ -91,13 +92,15 @@ class Written:
     """What the stroke problems know about their strokes, for effects that need it.
 
     Attributes:
-        speed_mm_s: the schedule's writing speed (sample times from the 3-D arc length).
+        speed_mm_s: the schedule's writing speed (sample times: :meth:`times`).
         carried_mm2: (N,) mm^2 of paper inked since the last dip before each stroke
             (0 for a freshly dipped stroke).
         size_mm: side of the character box.
         lift_speed_mm_s: how fast the program lowers the brush onto a stroke's first
             sample and lifts it after the last (the robot's approach speed).
         robot: the workcell that writes (None: the default Panda), for effects of the arm.
+        acceleration_mm_s2: the schedule's acceleration cap on the tip while writing
+            (None: the constant speed throughout).
     """
 
     speed_mm_s: float
@@ -105,6 +108,11 @@ class Written:
     size_mm: float
     lift_speed_mm_s: float = 10.0
     robot: RobotConfig | None = None
+    acceleration_mm_s2: float | None = None
+
+    def times(self, points: Tensor) -> Tensor:
+        """(N, M) s, the sample times of strokes (N, M, 3) mm, as the schedule gives them."""
+        return sample_times(points, self.speed_mm_s, self.acceleration_mm_s2)
 
 
 class Effect:
@@ -280,6 +288,7 @@ class EffectBrush:
         size_mm: float,
         lift_speed_mm_s: float = 10.0,
         robot: RobotConfig | None = None,
+        acceleration_mm_s2: float | None = None,
     ):
         self.brush = brush
         self.kind = brush.kind
@@ -288,6 +297,7 @@ class EffectBrush:
         self.size_mm = float(size_mm)
         self.lift_speed_mm_s = float(lift_speed_mm_s)
         self.robot = robot
+        self.acceleration_mm_s2 = acceleration_mm_s2
         for effect, _ in self.effects:
             effect.prepare(robot)
 
@@ -302,7 +312,14 @@ class EffectBrush:
         zero = torch.zeros(points.shape[0], dtype=points.dtype, device=points.device)
         carried = zero if init_state is None else init_state[:, -1].to(zero)
         inner = None if init_state is None else init_state[:, :-1]
-        written = Written(self.speed_mm_s, carried, self.size_mm, self.lift_speed_mm_s, self.robot)
+        written = Written(
+            self.speed_mm_s,
+            carried,
+            self.size_mm,
+            self.lift_speed_mm_s,
+            self.robot,
+            self.acceleration_mm_s2,
+        )
         return inner, written
 
     def _executed(self, points: Tensor, written: Written) -> Tensor:

@@ -19,7 +19,6 @@ import torch
 
 from torchcalli.effects import Effect, Param, Written, catalogued
 from torchcalli.effects.tracking_lag import STEP_S, interp_path
-from torchcalli.schedule import sample_times
 
 
 def _stage(u: torch.Tensor, tau: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
@@ -40,7 +39,7 @@ def executed(points: torch.Tensor, theta: torch.Tensor, written: Written) -> tor
     """(N, M, 3) commanded strokes -> the filtered path at their sample times;
     theta (N, 5) = (time_s, second_s, delay_s, height, carried)."""
     n = points.shape[0]
-    t = sample_times(points, written.speed_mm_s)  # (N, M) s
+    t = written.times(points)  # (N, M) s
     count = int(math.ceil(float(t[:, -1].detach().max()) / STEP_S)) + 1
     grid = (torch.arange(count, dtype=points.dtype) * STEP_S)[None].expand(n, count)
     tau1, tau2, delay, height, carried = (theta[:, i : i + 1] for i in range(5))

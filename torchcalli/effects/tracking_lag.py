@@ -36,7 +36,6 @@ import torch
 
 from torchcalli.effects import Effect, Param, Written, catalogued
 from torchcalli.robot.config import RobotConfig
-from torchcalli.schedule import sample_times
 
 #: Time step of the servo's discretisation, s (the twin's path is matched to 0.03 mm
 #: at 2 to 20 ms alike: the command is linear between samples ~50 ms apart).
@@ -130,7 +129,7 @@ def executed(points: torch.Tensor, theta: torch.Tensor, written: Written) -> tor
     step, gain = block[:, : 2 * j, : 2 * j], block[:, : 2 * j, 2 * j :]
     drive = gain @ (inverse[None] * (kd * lag[:, None])[:, None, :])  # (N, 2J, J) per q_d'
 
-    t = sample_times(points, written.speed_mm_s)  # (N, M) s
+    t = written.times(points)  # (N, M) s
     count = int(math.ceil(float(t[:, -1].max()) / STEP_S)) + 1
     grid = torch.arange(count, dtype=points.dtype) * STEP_S
     command = interp_path(t, points, grid[None].expand(n, count))  # (N, G, 3)

@@ -48,9 +48,16 @@ def setup(cfg) -> Setup:
         from torchcalli.effects import EffectBrush, load_effects
 
         effects = tuple(load_effects(app.sim2real.effects))
-        speed = app.schedule.write_speed_mm_s
-        lift = app.robot.motion.approach_speed_mm_s
-        brush = EffectBrush(brush, list(effects), speed, app.canvas.size_mm, lift, app.robot)
+        plan = app.schedule
+        brush = EffectBrush(
+            brush,
+            list(effects),
+            plan.write_speed_mm_s,
+            app.canvas.size_mm,
+            app.robot.descent.touch_speed,
+            app.robot,
+            plan.write_acceleration_mm_s2,
+        )
     return Setup(
         app=app,
         opt=opt,

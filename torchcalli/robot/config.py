@@ -34,6 +34,7 @@ __all__ = [
     "PaperConfig",
     "RobotConfig",
     "StreamConfig",
+    "TouchConfig",
     "as_robot_config",
     "check_stream_config",
 ]
@@ -138,6 +139,7 @@ class DipConfig:
 
     press_depth_mm: float = 8.0  # below the ink surface
     press_dwell_s: float = 0.5
+    plunge_speed_mm_s: float = 10.0  # into the ink and out of it
     wipe_depth_mm: float = 2.0  # below the ink surface while moving to the edge
     directions: int = 4
     extent_first: float = 0.9
@@ -152,6 +154,7 @@ class DipConfig:
             {
                 "press_depth_mm": (0.0, 50.0, True, True, "mm"),
                 "press_dwell_s": (0.0, 60.0, True, True, "s"),
+                "plunge_speed_mm_s": (0.0, 1700.0, False, True, "mm/s"),
                 "wipe_depth_mm": (0.0, 50.0, True, True, "mm"),
                 "directions": (1, 64, True, True),
                 "extent_first": (0.0, 1.0, False, True, "of the stone's radius"),
@@ -163,11 +166,50 @@ class DipConfig:
 
 
 @dataclass
+class TouchConfig:
+    """The descent onto a stroke's first sample (``robot.descent``) or the lift off its
+    last (``robot.lift``): straight along the paper's normal, between the safe height
+    and the sample, in two speeds.
+
+    The authors' scans begin strokes 2-4 mm late: when and how fast the brush meets
+    the paper matters, so its profile is set here, apart from the transits.
+    """
+
+    speed_mm_s: float = 10.0  # between the safe height and touch_height_mm above the paper
+    # within touch_height_mm of the paper and into it (null: speed_mm_s): a slower touch
+    touch_speed_mm_s: float | None = None
+    touch_height_mm: float = 2.0
+    # at rest on the paper: after the descent, before the stroke moves (the hairs settle
+    # and spread); before the lift, after the stroke stops
+    dwell_s: float = 0.0
+
+    @property
+    def touch_speed(self) -> float:
+        """mm/s, the speed while the brush meets the paper or leaves it."""
+        return float(self.speed_mm_s if self.touch_speed_mm_s is None else self.touch_speed_mm_s)
+
+    def check(self, prefix: str = "robot.descent") -> None:
+        """Speeds below the Panda's 1.7 m/s Cartesian limit (datasheet)."""
+        speed = (0.0, 1700.0, False, True, "mm/s")
+        check_ranges(
+            prefix,
+            self,
+            {
+                "speed_mm_s": speed,
+                "touch_speed_mm_s": speed,
+                "touch_height_mm": (0.0, 500.0, True, True, "mm"),
+                "dwell_s": (0.0, 60.0, True, True, "s"),
+            },
+            optional=("touch_speed_mm_s",),
+        )
+
+
+@dataclass
 class MotionConfig:
-    """Speeds and heights of the writing program (the writing speed is the schedule's)."""
+    """Speeds and heights of the writing program (the writing speed is the schedule's,
+    the descent's and the lift's their own)."""
 
     transit_speed_mm_s: float = 100.0
-    approach_speed_mm_s: float = 10.0  # descending to the paper and lifting off
     dip_speed_mm_s: float = 20.0
     safe_height_mm: float = 30.0  # above the paper (and above the ink surface)
     step_mm: float = 2.0  # waypoint spacing on straight moves
@@ -180,7 +222,6 @@ class MotionConfig:
             self,
             {
                 "transit_speed_mm_s": speed,
-                "approach_speed_mm_s": speed,
                 "dip_speed_mm_s": speed,
                 "safe_height_mm": (0.0, 500.0, False, True, "mm"),
                 "step_mm": (0.0, 100.0, False, True, "mm"),
@@ -284,6 +325,8 @@ class RobotConfig:
     ink_stone: InkStoneConfig = field(default_factory=InkStoneConfig)
     dip: DipConfig = field(default_factory=DipConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
+    descent: TouchConfig = field(default_factory=TouchConfig)
+    lift: TouchConfig = field(default_factory=TouchConfig)
     ik: IKConfig = field(default_factory=IKConfig)
     stream: StreamConfig = field(default_factory=StreamConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
@@ -306,7 +349,8 @@ class RobotConfig:
             ),
             optional=("joint_lower_rad", "joint_upper_rad", "velocity_limit_rad_s"),
         )
-        for group in ("paper", "brush", "ink_stone", "dip", "motion", "ik", "export"):
+        groups = ("paper", "brush", "ink_stone", "dip", "motion", "descent", "lift", "ik", "export")
+        for group in groups:
             getattr(self, group).check(f"{prefix}.{group}")
 
 

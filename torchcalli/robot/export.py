@@ -37,6 +37,7 @@ from torchcalli.robot.stream import (
     check_path,
     check_stream,
     stream_limits,
+    stroke_times,
     time_stream,
 )
 from torchcalli.robot.urdf import RobotModel, load_robot
@@ -137,15 +138,15 @@ def plan_stream(
         fractions = check_stream(stream, lim, float(cfg.stream.limit_fraction))
         path_mm = check_path(stream, program, model, float(cfg.stream.path_tolerance_mm))
         clearance = check_transits(stream, model, cfg)
-    writes = (program.segment[1:] == WRITE).numpy()
-    dt = (program.t[1:] - program.t[:-1]).numpy()
-    strokes = program.stroke[1:].numpy()
-    slower = []
-    for s in range(int(program.stroke.max()) + 1):
-        planned = float(dt[writes & (strokes == s)].sum())
-        timed = float(((stream.segment == WRITE) & (stream.stroke == s)).sum() / stream.rate_hz)
-        if timed > 1.02 * planned + 0.05:
-            slower.append({"stroke": s, "planned_s": planned, "timed_s": timed})
+    t_plan = program.t.numpy()
+    slower, off = [], 0.0
+    writes = [(a, b, s) for a, b, seg, s in program.runs() if seg == WRITE]
+    for (a, b, s), timed in zip(writes, stroke_times(stream, program), strict=True):
+        planned = t_plan[a - 1 : b] - t_plan[a - 1]  # the schedule's times (Result.times)
+        off = max(off, float(np.abs(timed - planned).max()))
+        took, due = float(timed[-1]), float(planned[-1])
+        if took > 1.02 * due + 0.05:
+            slower.append({"stroke": s, "planned_s": due, "timed_s": took})
     names = list(stream.joint_names)
     summary = {
         "samples": len(stream.t),
@@ -158,6 +159,7 @@ def plan_stream(
         "max_path_error_mm": path_mm,
         **clearance,
         "strokes_slower_than_schedule": slower,
+        "max_time_off_schedule_s": off,
         "planning_s": time.perf_counter() - start,
     }
     return stream, summary

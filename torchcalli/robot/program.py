@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from torchcalli.errors import TorchcalliError
-from torchcalli.robot.config import PaperConfig, RobotConfig
+from torchcalli.robot.config import PaperConfig, RobotConfig, TouchConfig
 from torchcalli.robot.urdf import rpy_to_matrix
 from torchcalli.schedule import MIN_STEP_MM, Schedule
 
@@ -164,7 +164,8 @@ class _Waypoints:
     def here(self) -> Tensor:
         return self.points[-1][-1]
 
-    def _add(self, points: Tensor, dt: Tensor, segment: int, stroke: int) -> None:
+    def add(self, points: Tensor, dt: Tensor, segment: int, stroke: int) -> None:
+        """Append ``points`` (n, 3), each ``dt`` (n,) s after the one before."""
         self.points.append(points)
         self.dt.append(dt)
         self.segment += [segment] * len(points)
@@ -174,7 +175,7 @@ class _Waypoints:
         """Follow ``points`` (n, 3) at ``speed`` mm/s."""
         previous = torch.cat((self.here[None], points[:-1]))
         ds = (points - previous).norm(dim=-1).clamp_min(MIN_STEP_MM)
-        self._add(points, ds / speed, segment, stroke)
+        self.add(points, ds / speed, segment, stroke)
 
     def line(self, to: Tensor, speed: float, step: float, segment: int, stroke: int) -> None:
         """Straight to ``to`` (3,) at ``speed`` mm/s, a waypoint every ``step`` mm or less."""
@@ -188,12 +189,33 @@ class _Waypoints:
     def dwell(self, seconds: float, segment: int, stroke: int) -> None:
         """Stay still for ``seconds``."""
         if seconds > 0:
-            self._add(
+            self.add(
                 self.here[None],
                 torch.tensor([float(seconds)], dtype=torch.float64),
                 segment,
                 stroke,
             )
+
+
+def _touch(w: _Waypoints, to: Tensor, touch: TouchConfig, step: float, segment: int, s: int):
+    """A descent (to a stroke's first sample ``to``) or a lift (from its last to ``to``
+    above it), straight: ``touch.speed_mm_s`` above ``touch.touch_height_mm`` over the
+    paper, ``touch.touch_speed`` below it, ``touch.dwell_s`` at rest on the sample."""
+    lift = segment == LIFT
+    top, bottom = (to, w.here) if lift else (w.here, to)
+    knee = max(-float(touch.touch_height_mm), float(top[2]))  # paper z: below is nearer
+    if lift:
+        w.dwell(touch.dwell_s, segment, s)
+    if knee < float(bottom[2]):
+        mid = torch.cat((bottom[:2], bottom.new_tensor([knee])))
+        if lift:
+            w.line(mid, touch.touch_speed, step, segment, s)
+        else:
+            w.line(mid, touch.speed_mm_s, step, segment, s)
+            w.line(to, touch.touch_speed, step, segment, s)
+    w.line(to, touch.speed_mm_s, step, segment, s)
+    if not lift:
+        w.dwell(touch.dwell_s, segment, s)
 
 
 def _check_strokes(trajectory: list[Tensor] | Tensor) -> list[Tensor]:
@@ -256,9 +278,9 @@ def _dip(w: _Waypoints, cfg: RobotConfig, stroke: int) -> None:
         return torch.tensor([x, y, z], dtype=torch.float64)
 
     w.line(at(cx, cy, zs - m.safe_height_mm), m.transit_speed_mm_s, m.step_mm, TRANSIT, stroke)
-    w.line(at(cx, cy, zs + d.press_depth_mm), m.approach_speed_mm_s, m.step_mm, DIP, stroke)
+    w.line(at(cx, cy, zs + d.press_depth_mm), d.plunge_speed_mm_s, m.step_mm, DIP, stroke)
     w.dwell(d.press_dwell_s, DIP, stroke)
-    w.line(at(cx, cy, zs + d.wipe_depth_mm), m.approach_speed_mm_s, m.step_mm, DIP, stroke)
+    w.line(at(cx, cy, zs + d.wipe_depth_mm), d.plunge_speed_mm_s, m.step_mm, DIP, stroke)
     for k in range(d.directions):
         frac = k / (d.directions - 1) if d.directions > 1 else 0.0
         extent = (d.extent_first + frac * (d.extent_last - d.extent_first)) * stone.radius_mm
@@ -268,7 +290,7 @@ def _dip(w: _Waypoints, cfg: RobotConfig, stroke: int) -> None:
         )
         w.line(edge, m.dip_speed_mm_s, m.step_mm, DIP, stroke)
         w.line(at(cx, cy, zs + d.wipe_depth_mm), m.dip_speed_mm_s, m.step_mm, DIP, stroke)
-    w.line(at(cx, cy, zs - m.safe_height_mm), m.approach_speed_mm_s, m.step_mm, DIP, stroke)
+    w.line(at(cx, cy, zs - m.safe_height_mm), d.plunge_speed_mm_s, m.step_mm, DIP, stroke)
 
 
 def build_program(
@@ -316,9 +338,9 @@ def build_program(
         above_first = torch.cat((first[:2], first.new_tensor([safe])))
         above_last = torch.cat((last[:2], last.new_tensor([safe])))
         w.line(above_first, m.transit_speed_mm_s, m.step_mm, TRANSIT, s)
-        w.line(first, m.approach_speed_mm_s, m.step_mm, APPROACH, s)
-        w.path(points[1:], schedule.write_speed_mm_s, WRITE, s)
-        w.line(above_last, m.approach_speed_mm_s, m.step_mm, LIFT, s)
+        _touch(w, first, cfg.descent, m.step_mm, APPROACH, s)
+        w.add(points[1:], schedule.times(points[None])[0].diff(), WRITE, s)
+        _touch(w, above_last, cfg.lift, m.step_mm, LIFT, s)
     w.line(start, m.transit_speed_mm_s, m.step_mm, TRANSIT, -1)
 
     position_paper = torch.cat(w.points)

@@ -12,8 +12,8 @@ is timed on its own:
   has piecewise-constant path acceleration; a box filter on the path speed
   (Biagiotti & Melchiorri 2012, FIR smoothing) makes the acceleration continuous
   and bounds the jerk, and never leaves the path. A piece is cut where a
-  straight move turns (a dip's sweep back from the stone's edge) and at a dwell;
-  a stroke is never cut.
+  straight move turns (a dip's sweep back from the stone's edge), where its planned
+  speed changes (a descent's slower touch) and at a dwell; a stroke is never cut.
 - a **transit** (between strokes, to and from the ink stone) leaves the
   Cartesian line: a jerk-limited rest-to-rest joint move by ruckig (Berscheid &
   Kroeger 2021), phase-synchronised, so a straight line in joint space, taking
@@ -27,6 +27,7 @@ Arrays are numpy float64.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -36,6 +37,7 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.robot.config import RobotConfig, check_stream_config
 from torchcalli.robot.program import APPROACH, LIFT, SEGMENTS, TRANSIT, WRITE, Program
 from torchcalli.robot.urdf import RobotModel
+from torchcalli.schedule import MIN_STEP_MM
 
 __all__ = [
     "JointStream",
@@ -43,11 +45,14 @@ __all__ = [
     "check_path",
     "check_stream",
     "stream_limits",
+    "stroke_times",
     "time_stream",
 ]
 
 #: A straight move turning more than this between two steps is cut there (rest).
 CORNER_DEG = 30.0
+#: A straight move whose planned speed changes by more than this factor (log) is cut.
+SPEED_CUT = math.log(1.1)
 #: Planned seconds between toppra gridpoints at most (finer where waypoints are denser).
 GRID_S = 0.05
 
@@ -118,7 +123,7 @@ def stream_limits(model: RobotModel, cfg: RobotConfig) -> Limits:
 
 def _pieces(program: Program) -> list[tuple[str, list[int]]]:
     """Rest-to-rest pieces: ("path", waypoints), ("hold", [k - 1, k]) or ("transit", [a, b])."""
-    p = program.position.numpy()
+    p, t = program.position.numpy(), program.t.numpy()
     pieces: list[tuple[str, list[int]]] = []
     for a, b, seg, _ in program.runs():
         start = max(a - 1, 0)
@@ -138,8 +143,13 @@ def _pieces(program: Program) -> list[tuple[str, list[int]]]:
                 continue
             if seg != WRITE and len(current) > 1:
                 before = p[current[-1]] - p[current[-2]]
-                cos = step @ before / (np.linalg.norm(step) * np.linalg.norm(before))
-                if cos < math.cos(math.radians(CORNER_DEG)):
+                length, previous = np.linalg.norm(step), np.linalg.norm(before)
+                cos = step @ before / (length * previous)
+                # a change of speed (a descent's slower touch): the spline through both
+                # speeds would ring, back and forth along the line
+                i, j = current[-1], current[-2]
+                ratio = (length / (t[k] - t[i])) / (previous / (t[i] - t[j]))
+                if cos < math.cos(math.radians(CORNER_DEG)) or abs(math.log(ratio)) > SPEED_CUT:
                     pieces.append(("path", current))
                     current = [current[-1]]
             current.append(k)
@@ -158,10 +168,16 @@ def _samples(duration: float, rate: float) -> np.ndarray:
 def _path(q: np.ndarray, s: np.ndarray, tip: np.ndarray):
     """A cubic spline through joint waypoints ``q`` (n, J) rad at planned times ``s`` (n,) s,
     with s itself and the brush tip ``tip`` (n, 3) mm as extra coordinates: limits on
-    them cap the path speed ds/dt and the tip's acceleration."""
+    them cap the path speed ds/dt and the tip's acceleration.
+
+    Its parameter is the tip's arc length, scaled to the planned duration: a stroke that
+    the schedule slows at a corner is the same curve as at a constant speed (a spline
+    in the planned time would round the corner wider)."""
     import toppra
 
-    return toppra.SplineInterpolator(s, np.column_stack((q, s, tip)))
+    chord = np.linalg.norm(np.diff(tip, axis=0), axis=1).clip(min=MIN_STEP_MM)
+    u = np.concatenate(([0.0], np.cumsum(chord)))
+    return toppra.SplineInterpolator(u * (s[-1] / u[-1]), np.column_stack((q, s, tip)))
 
 
 def _constraints(lim: Limits, cfg: RobotConfig, tip: float) -> list:
@@ -178,7 +194,7 @@ def _constraints(lim: Limits, cfg: RobotConfig, tip: float) -> list:
 
 
 def _time_path(path, constraints: list, cfg: RobotConfig, slow: float = 1.0) -> np.ndarray | None:
-    """The planned time s (m,) at the samples of one path piece: toppra's profile, played
+    """The path parameter (m,) at the samples of one path piece: toppra's profile, played
     ``slow`` times slower, then the box filter (None: toppra found no timing within the
     limits)."""
     import toppra
@@ -277,6 +293,7 @@ def time_stream(
         result with :func:`check_stream`.
     """
     check_stream_config(cfg)
+    logging.getLogger("toppra").setLevel(logging.WARNING)  # two INFO lines a piece otherwise
     lim = stream_limits(model, cfg)
     st = cfg.stream
     rate = float(st.rate_hz)
@@ -321,7 +338,7 @@ def time_stream(
             if stretch > 1.02:  # the filter overshot: slow the whole piece, its geometry kept
                 s_f = _time_path(path, on_paper if touching else off_paper, cfg, stretch)
                 qs = path(s_f)[:, :n]
-            wp = np.interp(s_f, s_way, np.asarray(idx, dtype=np.float64))
+            wp = np.interp(s_f, path.ss_waypoints, np.asarray(idx, dtype=np.float64))
         knot = np.zeros(len(qs), dtype=bool)
         if kind == "path":  # each program waypoint: the first sample at or past it
             hit = np.searchsorted(wp, np.asarray(idx, dtype=np.float64) - 1e-9)
@@ -358,6 +375,22 @@ def time_stream(
         rate_hz=rate,
         joint_names=tuple(model.joint_names),
     )
+
+
+def stroke_times(stream: JointStream, program: Program) -> list[np.ndarray]:
+    """When the stream writes each sample of each stroke: (M_s,) s per stroke, from when it
+    leaves the first sample (after the descent's dwell) to the first sample of the stream
+    at or past each later one; the schedule's times (``Result.times``) to compare."""
+    rows = np.flatnonzero(~np.isnan(stream.waypoint))
+    wp, t = stream.waypoint[rows], stream.t[rows]
+    out = []
+    for a, b, seg, _ in program.runs():
+        if seg != WRITE:
+            continue
+        start = t[np.searchsorted(wp, a - 1 + 1e-9, side="right") - 1]
+        hit = np.clip(np.searchsorted(wp, np.arange(a, b) - 1e-9), 0, rows.size - 1)
+        out.append(np.concatenate(([0.0], t[hit] - start)))
+    return out
 
 
 def _where(stream: JointStream, k: int) -> str:

@@ -127,7 +127,7 @@ def diagnose(
     gap = measure_gap(aligned, sim_strokes.numpy(), traj.numpy(), size_mm)
     t_where = time.perf_counter() - t0
 
-    lift = float(app.robot.motion.approach_speed_mm_s)
+    lift = app.robot.descent.touch_speed
 
     def on_raster(pixels: int) -> tuple[Scene, torch.Tensor, torch.Tensor]:
         # every sample of the run's trajectory: with fewer, the marks of a lighter press

@@ -205,6 +205,7 @@ def _strokes(scene: Scene, layout: Layout, theta: Tensor, stroke: Tensor, moved:
         scene.canvas.size_mm,
         scene.lift_speed_mm_s,
         scene.robot,
+        scene.schedule.write_acceleration_mm_s2,
     )
     for effect, sl in zip(layout.effects, layout.slices, strict=True):
         if effect.stage == "points":

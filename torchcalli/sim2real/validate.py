@@ -200,7 +200,7 @@ def _family_world(result, app: AppConfig) -> families.World:
         as_brush(app.brush),
         canvas,
         app.splat,
-        float(app.robot.motion.approach_speed_mm_s),
+        app.robot.descent.touch_speed,
     )
 
 

@@ -76,10 +76,9 @@ class ArmConfig:
 
     enabled: bool = False  # execute the plan on the simulated arm (else the tip is exact)
     # run the robot's 1 kHz stream (torchcalli.robot.stream: continuous velocity and
-    # acceleration, what a Panda would be sent) instead of the IK waypoints joined by
-    # straight lines; off by default: the sim2real catalog's tracking lag is fitted to
-    # the waypoints
-    stream: bool = False
+    # acceleration, what a Panda is sent); false: the IK waypoints joined by straight
+    # lines, whose velocity jumps at every one (what a real Panda refuses)
+    stream: bool = True
     # joint stiffness Kp, Nm/rad; default: libfranka's joint impedance example, a
     # well-tuned servo: on 思 at 20 mm/s the tip is 0.3 mm off on average while
     # writing, ~1 mm where the plan turns sharply (measured on the URDF's inertias)
