@@ -178,3 +178,23 @@ def test_ctrl_c_during_the_solve(tmp_path):
     )
     assert done.returncode == 2 and "incomplete run" in done.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+def test_a_run_of_an_older_version_loads_in_todays_settings(tmp_path):
+    """A run saved before robot.descent/lift and the schedule's acceleration: its
+    approach speed becomes theirs and its schedule's constant speed is kept."""
+    from omegaconf import OmegaConf
+
+    pipeline.run(to_app_config({"char": "一", **FAST}), tmp_path)
+    old = OmegaConf.to_container(OmegaConf.structured(to_app_config({"char": "一", **FAST})))
+    for key in ("descent", "lift"):
+        del old["robot"][key]
+    del old["robot"]["dip"]["plunge_speed_mm_s"]
+    del old["schedule"]["write_acceleration_mm_s2"]
+    old["robot"]["motion"]["approach_speed_mm_s"] = 7.5
+    (tmp_path / ".hydra").mkdir()
+    (tmp_path / ".hydra" / "config.yaml").write_text(OmegaConf.to_yaml(old))
+    _, app = pipeline.load_run(tmp_path)
+    assert app.robot.descent.speed_mm_s == app.robot.lift.speed_mm_s == 7.5
+    assert app.robot.dip.plunge_speed_mm_s == 7.5
+    assert app.schedule.write_acceleration_mm_s2 is None

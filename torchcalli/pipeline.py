@@ -74,6 +74,22 @@ def discard_run_dir(out_dir: Path) -> None:
         shutil.rmtree(out_dir, ignore_errors=True)
 
 
+def _moved_settings(cfg) -> None:
+    """A saved config of an older version in today's keys: ``robot.motion.approach_speed_mm_s``
+    is the descent's, the lift's and the dip's plunge speed; a schedule without
+    ``write_acceleration_mm_s2`` wrote at a constant speed."""
+    from omegaconf import OmegaConf
+
+    motion = OmegaConf.select(cfg, "robot.motion")
+    if motion is not None and "approach_speed_mm_s" in motion:
+        speed = motion.pop("approach_speed_mm_s")
+        for key in ("descent.speed_mm_s", "lift.speed_mm_s", "dip.plunge_speed_mm_s"):
+            OmegaConf.update(cfg, f"robot.{key}", speed, force_add=True)
+    schedule = OmegaConf.select(cfg, "schedule")
+    if schedule is not None and "write_acceleration_mm_s2" not in schedule:
+        schedule.write_acceleration_mm_s2 = None
+
+
 def load_run(run_dir: str | Path):
     """The Result and the configuration of a run directory of ``scripts/optimize.py``.
 
@@ -106,6 +122,7 @@ def load_run(run_dir: str | Path):
             cfg = OmegaConf.load(saved)
         except Exception as exc:  # yaml's parser errors
             raise TorchcalliError(f"cannot read {saved}: {first_line(exc)}") from None
+        _moved_settings(cfg)
         try:
             app = to_app_config(cfg)
         except TorchcalliError as exc:
