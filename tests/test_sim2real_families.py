@@ -10,11 +10,10 @@ import pytest
 import torch
 
 from tests.conftest import REPO
+from tests.test_sim2real_diagnose import app as diagnosis_app
 from torchcalli.canvas import Canvas
 from torchcalli.chars import load_character
-from torchcalli.config import AppConfig, CanvasConfig, OptimizeConfig
 from torchcalli.errors import TorchcalliError
-from torchcalli.lm import LMConfig
 from torchcalli.optimize import optimize_loaded, setup
 from torchcalli.sim2real import families
 from torchcalli.sim2real.diagnose import diagnose, observed_ink
@@ -40,13 +39,7 @@ class Strong:
 
 @pytest.fixture(scope="module")
 def run():
-    app = AppConfig(
-        device="cpu",
-        tensorboard=False,
-        canvas=CanvasConfig(eval_pixels=256),
-        optimize=OptimizeConfig(orders=[4], draw_samples=200),
-        solver=LMConfig(max_iters=15, cost_tol=1e-4, step_tol=1e-4),
-    )
+    app = diagnosis_app()
     result = optimize_loaded([load_character(CHAR)], setup(app))[0]
     world = families.World(
         result.trajectory.detach().double(),
