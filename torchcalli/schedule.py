@@ -62,13 +62,12 @@ def sample_times(
     ahead = 2 * a * arc + torch.cummin(cap - 2 * a * arc, dim=-1).values
     back = (cap + 2 * a * arc).flip(-1)
     behind = torch.cummin(back, dim=-1).values.flip(-1) - 2 * a * arc
-    v2_at = torch.minimum(ahead, behind).clamp_min(0.0)
-    v0, v1 = v2_at[..., :-1], v2_at[..., 1:]
-    # each step at full acceleration up to its peak speed u, then cruise, then down
-    top = torch.minimum((0.5 * (v0 + v1) + a * step).clamp_min(1e-18), torch.tensor(v2)).sqrt()
-    v0, v1 = v0.clamp_min(1e-18).sqrt(), v1.clamp_min(1e-18).sqrt()
-    cruise = step - (2 * top**2 - v0**2 - v1**2) / (2 * a)
-    dt = (2 * top - v0 - v1) / a + cruise.clamp_min(0.0) / top
+    at = torch.minimum(ahead, behind).clamp_min(1e-18)  # v^2 at each sample
+    sq0, sq1 = at[..., :-1], at[..., 1:]
+    # each step at full acceleration up to its peak speed, then cruise, then down
+    top = (0.5 * (sq0 + sq1) + a * step).clamp(1e-18, v2).sqrt()
+    cruise = step - (2 * top**2 - sq0 - sq1) / (2 * a)
+    dt = (2 * top - sq0.sqrt() - sq1.sqrt()) / a + cruise.clamp_min(0.0) / top
     return torch.cat((zero, dt.cumsum(-1)), dim=-1)
 
 
