@@ -204,16 +204,15 @@ def _touch(w: _Waypoints, to: Tensor, touch: TouchConfig, step: float, segment: 
     lift = segment == LIFT
     top, bottom = (to, w.here) if lift else (w.here, to)
     knee = max(-float(touch.touch_height_mm), float(top[2]))  # paper z: below is nearer
-    if lift:
-        w.dwell(touch.dwell_s, segment, s)
+    legs = [(to, touch.speed_mm_s)]  # the sample itself above the knee: one speed
     if knee < float(bottom[2]):
         mid = torch.cat((bottom[:2], bottom.new_tensor([knee])))
-        if lift:
-            w.line(mid, touch.touch_speed, step, segment, s)
-        else:
-            w.line(mid, touch.speed_mm_s, step, segment, s)
-            w.line(to, touch.touch_speed, step, segment, s)
-    w.line(to, touch.speed_mm_s, step, segment, s)
+        fast, slow = touch.speed_mm_s, touch.touch_speed
+        legs = [(mid, slow), (to, fast)] if lift else [(mid, fast), (to, slow)]
+    if lift:
+        w.dwell(touch.dwell_s, segment, s)
+    for point, speed in legs:
+        w.line(point, speed, step, segment, s)
     if not lift:
         w.dwell(touch.dwell_s, segment, s)
 

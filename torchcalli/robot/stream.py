@@ -102,6 +102,12 @@ class JointStream:
         """Seconds from the first to the last sample."""
         return float(self.t[-1] - self.t[0])
 
+    def reaching(self, k: np.ndarray) -> np.ndarray:
+        """The sample index of the first sample at or past each program waypoint ``k``
+        (fractional, (n,)), among the samples on the program's path (transits leave it)."""
+        rows = np.flatnonzero(~np.isnan(self.waypoint))
+        return rows[np.clip(np.searchsorted(self.waypoint[rows], k - 1e-9), 0, rows.size - 1)]
+
 
 def stream_limits(model: RobotModel, cfg: RobotConfig) -> Limits:
     """The model's position and velocity limits with the configured acceleration and jerk."""
@@ -381,15 +387,14 @@ def stroke_times(stream: JointStream, program: Program) -> list[np.ndarray]:
     """When the stream writes each sample of each stroke: (M_s,) s per stroke, from when it
     leaves the first sample (after the descent's dwell) to the first sample of the stream
     at or past each later one; the schedule's times (``Result.times``) to compare."""
-    rows = np.flatnonzero(~np.isnan(stream.waypoint))
-    wp, t = stream.waypoint[rows], stream.t[rows]
     out = []
     for a, b, seg, _ in program.runs():
         if seg != WRITE:
             continue
-        start = t[np.searchsorted(wp, a - 1 + 1e-9, side="right") - 1]
-        hit = np.clip(np.searchsorted(wp, np.arange(a, b) - 1e-9), 0, rows.size - 1)
-        out.append(np.concatenate(([0.0], t[hit] - start)))
+        # it leaves the first sample (waypoint a - 1) after the last stream sample there
+        start = stream.t[stream.reaching(np.array([a - 1 + 2e-9]))[0] - 1]
+        hit = stream.reaching(np.arange(a, b, dtype=np.float64))
+        out.append(np.concatenate(([0.0], stream.t[hit] - start)))
     return out
 
 

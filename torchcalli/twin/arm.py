@@ -348,9 +348,8 @@ def at_waypoints(
         t (K,) s, non-decreasing, and tip (K, 3) paper mm.
     """
     tip = program.position_paper.numpy().astype(np.float64).copy()
-    rows = np.flatnonzero(~np.isnan(stream.waypoint))
     k = np.arange(len(program), dtype=np.float64)
-    hit = rows[np.clip(np.searchsorted(stream.waypoint[rows], k - 1e-9), 0, rows.size - 1)]
+    hit = stream.reaching(k)
     on = np.abs(stream.waypoint[hit] - k) < 1.0
     tip[on] = run.tip_paper[hit[on]]
     return stream.t[hit], tip
