@@ -37,8 +37,11 @@ or ``<char>-<scan>`` for the shorthand)::
 
     diagnosis.json       {"entries": [{"char", "observed", "decomposition", "diagnoses"}],
                           "shared": the shared fit (several characters) or null}
-    shared_effects.yaml  the effects the scans' diagnoses chose, fitted once over all
-                         of them (held out by character), for sim2real.effects=
+    shared_effects.yaml  the effects that shrank the scans' held-out strokes most,
+                         fitted once over all of them (held out by character), for
+                         sim2real.effects=; a scan whose own verdict names nothing
+                         beyond the registration names them where they shrink its
+                         error by diagnose.min_shrink, fitted on the other characters
     report.md            the decomposition of every entry: one table, one figure
     decomposition.png
     <name>/              per entry: the recovered run (simulated:), and per scan
@@ -239,10 +242,10 @@ def entries_multi(
         rows.append(p.summary([(path, d.report) for path, d in diagnoses]))
         written.append((p, result, app, character, diagnoses))
     shared = _shared([(p.entry.char, d) for p, *_, ds in written for _, d in ds], job.diagnose)
-    if shared is not None:  # each scan's shrink under the effects fitted on other characters
-        scan_rows = [d for row in rows for d in row["diagnoses"]]
-        for d, held in zip(scan_rows, shared["scans"], strict=True):
-            d["shared_shrink"] = held["shrink"]
+    if shared is not None:  # each scan under the effects fitted on the other characters
+        from torchcalli.sim2real.shared import shared_verdicts
+
+        shared_verdicts([d for row in rows for d in row["diagnoses"]], shared, job.diagnose)
     summary = {
         "entries": rows,
         "shared": None
@@ -287,17 +290,18 @@ def entries_multi(
 
 
 def _shared(diagnosed: list, settings: DiagnoseConfig) -> dict | None:
-    """The effects the scans' diagnoses chose (but the registration), fitted once over
-    all of them, each character held out in turn; None with one character or none chosen."""
+    """The effects that shrank the scans' held-out strokes most (but the registration),
+    fitted once over all of them, each character held out in turn; None with one
+    character or no effect that shrank them."""
     import torch
 
-    from torchcalli.sim2real.shared import fit_shared
+    from torchcalli.sim2real.shared import fit_shared, shared_names
 
-    names = [e.name for _, d in diagnosed for e, _ in d.effects if e.name != "registration"]
+    names = shared_names([d.report for _, d in diagnosed], settings)
     if len({c for c, _ in diagnosed}) < 2 or not names:
         return None
     scans = [(c, d.scene, torch.from_numpy(d.observed_small)) for c, d in diagnosed]
-    return fit_shared(scans, list(dict.fromkeys(names)), settings)
+    return fit_shared(scans, names, settings)
 
 
 if __name__ == "__main__":

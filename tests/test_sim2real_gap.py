@@ -25,7 +25,7 @@ from torchcalli.sim2real.charts import (
     width_chart,
     width_figure,
 )
-from torchcalli.sim2real.gap import gap, overlay_map
+from torchcalli.sim2real.gap import gap, overlay_map, width_response
 from torchcalli.sim2real.registration import register, similarity_matrix
 from torchcalli.sim2real.scan import load_scan, resample, sample
 
@@ -512,3 +512,39 @@ def test_sample_reads_the_ink_field_at_the_new_pixel_centres():
     centres = ((np.arange(128) + 0.5) * 4 - 0.5) / 511
     np.testing.assert_allclose(sample(ramp, 128)[0], centres, atol=1e-6)
     assert sample(coarse, 128) is coarse
+
+
+def test_a_stroke_that_starts_late_and_ends_short_is_measured_so(capsules, trajectories):
+    # the arc (radius 30 mm about (60, 60)) without its first 3 mm and its last 5 mm
+    angle = np.linspace(3.0 / 30.0, np.pi - 5.0 / 30.0, 200)
+    trimmed = np.stack((60 + 30 * np.cos(angle), 60 + 30 * np.sin(angle)), axis=1)
+    observed = capsules.copy()
+    observed[1] = capsule(trimmed, 2.0)
+    g = gap(stack(observed), capsules, trajectories, SIZE)
+    line, arc, hook = g["strokes"]
+    # the percentile of a round cap's pixels moves with the cap: within a pixel (0.47 mm)
+    assert arc["start_late_mm"] == pytest.approx(3.0, abs=0.3)
+    assert arc["end_short_mm"] == pytest.approx(5.0, abs=0.3)
+    for row in (line, hook):  # unchanged strokes start and end where they were simulated
+        assert abs(row["start_late_mm"]) < 0.05 and abs(row["end_short_mm"]) < 0.05
+
+
+def test_width_response_of_strokes_thinned_as_the_authors_scans_is_found():
+    # real width about 0.77 w + 0.83 mm of the simulated w (the authors' scans)
+    widths = np.array([3.0, 4.0, 6.0])
+    t = np.linspace(0.0, 1.0, 40)
+    lines = [np.stack((20 + 80 * t, y + 10 * t, 0 * t + 2), axis=1) for y in (20, 50, 80)]
+    sim = np.stack([capsule(p[:, :2], w / 2) for p, w in zip(lines, widths, strict=True)])
+    thin = 0.77 * widths + 0.83
+    obs = np.stack([capsule(p[:, :2], w / 2) for p, w in zip(lines, thin, strict=True)])
+    g = gap(stack(obs), sim, lines, SIZE)
+    for row, w, w_obs in zip(g["strokes"], widths, thin, strict=True):
+        assert row["width"]["simulated_mean_mm"] == pytest.approx(w, rel=0.05)
+        assert row["width"]["observed_mean_mm"] == pytest.approx(w_obs, rel=0.05)
+    fit = width_response(g["strokes"])
+    assert fit["strokes"] == 3
+    assert fit["slope"] == pytest.approx(0.77, abs=0.05)
+    assert fit["offset_mm"] == pytest.approx(0.83, abs=0.2)
+    same = width_response(gap(stack(sim), sim, lines, SIZE)["strokes"])
+    assert same["slope"] == pytest.approx(1.0, abs=1e-6) and abs(same["offset_mm"]) < 1e-5
+    assert width_response(g["strokes"][:2]) is None  # two strokes: no line to fit

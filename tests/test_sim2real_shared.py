@@ -15,7 +15,7 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.optimize import initial_result, setup
 from torchcalli.sim2real.diagnose import diagnose, given_gap, observed_ink
 from torchcalli.sim2real.fit import DiagnoseConfig
-from torchcalli.sim2real.shared import fit_shared
+from torchcalli.sim2real.shared import fit_shared, shared_names, shared_verdicts
 from torchcalli.twin import write_twin
 
 CHARS = ("大", "口", "山")
@@ -89,6 +89,59 @@ def test_the_script_writes_the_shared_effects(tmp_path):
     rows = json.loads((out / "diagnosis.json").read_text())["entries"]
     per_scan = [d["shared_shrink"] for r in rows for d in r["diagnoses"]]
     assert per_scan == pytest.approx([h["shrink"] for h in shared["heldout"]])
+    # each scan's own fit names the sheet already: the verdict stays its own
+    assert [d["verdict_by"] for r in rows for d in r["diagnoses"]] == ["scan", "scan"]
+    for r in rows:  # where the entry's strokes differ, pooled over its scans
+        assert set(r["strokes"]) == {"start_late_mm", "end_short_mm", "width_response"}
     assert (out / "shared_effects.yaml").read_text().startswith("effects:\n- name: height_offset")
     assert "shared effects (height_offset)" in done.stdout
     assert "Shared effects" in (out / "report.md").read_text()
+
+
+def _report(**shrinks: tuple[float, float]) -> dict:
+    """A scan's report with each effect's held-out error (before, after)."""
+    return {
+        "effects": [{"name": n, "gap_before": b, "gap_after": a} for n, (b, a) in shrinks.items()]
+    }
+
+
+def test_the_shared_effects_are_those_that_shrank_the_scans_held_out_strokes_most():
+    reports = [
+        _report(ink_depletion=(10.0, 8.0), touch_down=(10.0, 9.0), registration=(10.0, 1.0)),
+        _report(ink_depletion=(30.0, 27.0), touch_down=(30.0, 29.5), lift=(30.0, 31.0)),
+        _report(ink_depletion=(20.0, 18.0), lift=(20.0, 15.0), touch_down=(20.0, 20.0)),
+    ]
+    # pooled: ink 7/60 = 11.7 %, lift 4/50 = 8 %, touch_down 2.5/60 = 4.2 %; the
+    # registration is each scan's own, never shared
+    picked = shared_names(reports, DiagnoseConfig(min_gain=0.0, max_effects=3))
+    assert picked == ["ink_depletion", "lift", "touch_down"]
+    # a further effect needs min_gain of what the best leaves: 0.5 x 88.3 % = 44 %
+    assert shared_names(reports, DiagnoseConfig(min_gain=0.5)) == ["ink_depletion"]
+    assert shared_names(reports, DiagnoseConfig(min_gain=0.0, max_effects=2)) == picked[:2]
+    # 0.06 x 88.3 % = 5.3 %: lift (8 %) is enough, touch_down (4.2 %) is not
+    assert shared_names(reports, DiagnoseConfig(min_gain=0.06)) == picked[:2]
+    assert shared_names([_report(lift=(5.0, 6.0))], DiagnoseConfig()) == []  # none helps
+
+
+def test_a_scan_names_the_shared_effects_where_its_own_verdict_names_none():
+    rows = [
+        {"verdict": {"primary": "registration", "effects": ["registration"]}},
+        {"verdict": {"primary": "unexplained", "effects": []}},
+        {"verdict": {"primary": "lift", "effects": ["lift"]}, "heldout_shrink": 0.3},
+        {"verdict": {"primary": "unexplained", "effects": []}},
+    ]
+    fitted = ["ink_depletion", "touch_down"]
+    shared = {
+        "effects": [{"name": n} for n in fitted],
+        "scans": [{"shrink": s} for s in (0.25, 0.2, 0.5, 0.19)],
+    }
+    shared_verdicts(rows, shared, DiagnoseConfig())
+    assert rows[0]["verdict"] == {
+        "primary": "ink_depletion",
+        "effects": ["ink_depletion", "touch_down", "registration"],
+    }
+    assert rows[0]["verdict_by"] == "shared" and rows[0]["heldout_shrink"] == 0.25
+    assert rows[1]["verdict"]["effects"] == fitted and rows[1]["verdict_by"] == "shared"
+    assert rows[2]["verdict"]["effects"] == ["lift"] and rows[2]["verdict_by"] == "scan"
+    assert rows[3]["verdict"]["primary"] == "unexplained"  # 19 %: short of min_shrink
+    assert [r["shared_shrink"] for r in rows] == [0.25, 0.2, 0.5, 0.19]

@@ -9,6 +9,8 @@ from tests.conftest import twin
 from tests.test_twin import app, initial, ink, simulated
 from torchcalli.errors import TorchcalliError
 from torchcalli.sim2real.decompose import decompose, register_scans
+from torchcalli.sim2real.diagnose import simulated_ink
+from torchcalli.sim2real.gap import gap
 from torchcalli.twin import TwinConfig, write_twin
 from torchcalli.twin.contact import ContactConfig, apply
 from torchcalli.twin.raster import StrokePath
@@ -78,8 +80,16 @@ def test_the_twin_starts_its_strokes_later():
         cols = np.flatnonzero((ink(write_twin(result, world, cfg)) > 0.5).numpy().any(axis=0))
         return cols[0] * mm
 
-    late = start_mm(twin(contact={"touch_mm": 6.0, "ramp_mm": 0.5, **STILL}))
+    world = twin(contact={"touch_mm": 6.0, "ramp_mm": 0.5, **STILL})
+    late = start_mm(world)
     assert late - start_mm(TwinConfig()) == pytest.approx(6.0, abs=1.5)
+    # the diagnosis' gap measures it along the stroke: later start, the same end
+    strokes, _ = simulated_ink(result, cfg)
+    traj = result.trajectory.detach().double().numpy()
+    observed = ink(write_twin(result, world, cfg)).numpy()
+    (row,) = gap(observed, strokes.numpy(), traj, float(cfg.canvas.size_mm))["strokes"]
+    assert row["start_late_mm"] == pytest.approx(6.0, abs=1.5)
+    assert abs(row["end_short_mm"]) < 1.0
 
 
 def test_the_points_set_is_the_random_part_of_the_gap():

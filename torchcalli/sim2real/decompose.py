@@ -415,6 +415,7 @@ class Prepared:
             "rescans": [[str(a), str(b)] for a, b in e.rescans],
             "decomposition": self.decomposition.to_dict(),
             "registration": [r.to_dict() for r in self.registrations],
+            "strokes": _strokes_row([report for _, report in reports]),
             "diagnoses": [
                 {
                     "observed": str(path),
@@ -428,6 +429,26 @@ class Prepared:
                 for folder, (path, report) in zip(self.folders(), reports, strict=False)
             ],
         }
+
+
+def _strokes_row(reports: Sequence[dict]) -> dict | None:
+    """Where the entry's scans differ, stroke by stroke, pooled over its scans: the median
+    late start and short end (mm) and the width response (None without diagnoses)."""
+    from torchcalli.sim2real.gap import width_response
+
+    rows = [st for report in reports for st in report["where"]]
+    if not rows:
+        return None
+
+    def median(key: str) -> float | None:
+        values = [st[key] for st in rows if st[key] is not None]
+        return float(np.median(values)) if values else None
+
+    return {
+        "start_late_mm": median("start_late_mm"),
+        "end_short_mm": median("end_short_mm"),
+        "width_response": width_response(rows),
+    }
 
 
 def _reached_row(reached: dict | None) -> dict | None:

@@ -23,6 +23,7 @@ from torchcalli.imaging import composite, gray_to_ink
 from torchcalli.optimize import iou
 from torchcalli.sim2real.fit import DiagnoseConfig, select_effects, stroke_regions
 from torchcalli.sim2real.gap import gap as measure_gap
+from torchcalli.sim2real.gap import width_response
 from torchcalli.sim2real.model import Layout, Scene, check_dipped, render
 from torchcalli.sim2real.registration import Registration, register
 from torchcalli.sim2real.scan import resample, sample
@@ -37,6 +38,19 @@ __all__ = [
     "significant",
     "SIGNIFICANT",
 ]
+
+
+#: What ``diagnosis.json``'s ``where`` keeps of each stroke's gap.
+WHERE = (
+    "index",
+    "iou",
+    "missing_fraction",
+    "extra_fraction",
+    "parts",
+    "contour_mm",
+    "start_late_mm",
+    "end_short_mm",
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -174,6 +188,7 @@ def diagnose(
             "extra_fraction": gap["character"]["extra_fraction"],
             "ink_ratio": gap["character"]["observed_ink_mm2"]
             / max(gap["character"]["simulated_ink_mm2"], 1e-9),
+            "width_response": width_response(gap["strokes"]),
         },
         "effects": [
             {
@@ -199,8 +214,11 @@ def diagnose(
         "held_out": chosen["held_out"],
         "given_effects": given_effects,
         "where": [
-            {k: st[k] for k in ("index", "iou", "missing_fraction", "extra_fraction", "parts")}
-            | {"contour_mm": st["contour_mm"], "width_ratio": st["width"]["ratio_mean"]}
+            {k: st[k] for k in WHERE}
+            | {
+                "width_ratio": st["width"]["ratio_mean"],
+                "width": {k: st["width"][k] for k in ("simulated_mean_mm", "observed_mean_mm")},
+            }
             for st in gap["strokes"]
         ],
         "registration": reg.to_dict() | {k: moved[k] for k in ("significant", "shrink")},

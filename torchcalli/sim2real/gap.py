@@ -21,7 +21,7 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.imaging import composite, overlay
 from torchcalli.sim2real.scan import check_ink, check_positive, check_size, inked
 
-__all__ = ["PARTS", "gap", "overlay_map"]
+__all__ = ["PARTS", "gap", "overlay_map", "width_response"]
 
 #: Stroke parts of :func:`gap`, in the order of their labels.
 PARTS = ("start", "body", "end", "turn")
@@ -218,6 +218,61 @@ def _width_profile(
     return s, widths
 
 
+#: A stroke's ink starts where this much of it lies before (and ends where this much
+#: lies after), mm^2: a stray pixel does not move it, and a shorter stroke's caps lie
+#: where a longer one's do.
+_REACH_AREA_MM2 = 1.0
+
+
+def _run_on(path: np.ndarray, arc: np.ndarray, reach_mm: float = 15.0):
+    """The path run on straight past both ends by ``reach_mm`` along its end directions
+    (over its last mm), arc length < 0 before the start: ((K', 2), (K',)) mm."""
+    if arc[-1] <= 0:
+        return path, arc
+    k = max(1, min(len(arc) - 1, round(1.0 / _PATH_STEP_MM)))
+    d = np.arange(1, math.ceil(reach_mm / _PATH_STEP_MM) + 1) * _PATH_STEP_MM
+    ends = []
+    for tip, back in ((path[0], path[k]), (path[-1], path[-1 - k])):
+        u = (tip - back) / max(float(np.hypot(*(tip - back))), 1e-12)
+        ends.append(tip + d[:, None] * u)
+    before, after = ends
+    return (
+        np.concatenate((before[::-1], path, after)),
+        np.concatenate((-d[::-1], arc, arc[-1] + d)),
+    )
+
+
+def _reach_delta(along: np.ndarray, simulated: np.ndarray, observed: np.ndarray, px_area: float):
+    """How much later the observed ink of a stroke begins along its path than the
+    simulated, and how much earlier it ends (mm; None where either has no ink)."""
+    a_sim, a_obs = np.sort(along[simulated]), np.sort(along[observed])
+    if not (a_sim.size and a_obs.size):
+        return None, None
+    k = max(1, round(_REACH_AREA_MM2 / px_area))
+    k_sim, k_obs = min(k, a_sim.size) - 1, min(k, a_obs.size) - 1
+    start = float(a_obs[k_obs] - a_sim[k_sim])
+    end = float(a_sim[-1 - k_sim] - a_obs[-1 - k_obs])
+    return start, end
+
+
+def width_response(strokes: Sequence[dict]) -> dict | None:
+    """Observed width as ``slope`` w + ``offset_mm`` of the simulated w, fitted by least
+    squares over strokes' mean widths (``gap()["strokes"][].width``, of one scan or
+    pooled); None with fewer than three strokes or no spread of simulated widths."""
+    pairs = [
+        (st["width"]["simulated_mean_mm"], st["width"]["observed_mean_mm"])
+        for st in strokes
+        if st["width"].get("simulated_mean_mm") is not None
+    ]
+    if len(pairs) < 3:
+        return None
+    w_sim, w_obs = np.array(pairs).T
+    if np.ptp(w_sim) < 1e-6:
+        return None
+    slope, offset = np.polyfit(w_sim, w_obs, 1)
+    return {"slope": float(slope), "offset_mm": float(offset), "strokes": len(pairs)}
+
+
 def _floats(x: np.ndarray) -> list[float]:
     return [float(v) for v in x]
 
@@ -283,18 +338,23 @@ def gap(
              "strokes": [{"index", "iou", "simulated_ink_mm2", "observed_ink_mm2",
                           "missing_mm2", "missing_fraction", "extra_mm2",
                           "extra_fraction", "contour_mm": {"mean", "p95"},
-                          "length_mm",
+                          "length_mm", "start_late_mm", "end_short_mm",
                           "parts": {part: {"length_mm", "iou", "simulated_ink_mm2",
                                            "observed_ink_mm2", "missing_mm2",
                                            "missing_fraction", "extra_mm2",
                                            "extra_fraction"}},
                           "width": {"arc_mm": [n], "simulated_mm": [n],
-                                    "observed_mm": [n], "ratio_mean"}}]}
+                                    "observed_mm": [n], "ratio_mean",
+                                    "simulated_mean_mm", "observed_mean_mm"}}]}
 
         ``iou`` and fractions are None where undefined (nothing inked), contour
         distances None where a contour is empty, ``ratio_mean`` (mean of
         observed / simulated width where the simulated width is > 0) None where
-        none is.
+        none is. ``start_late_mm``: how much further along the path the stroke's
+        observed ink begins than its simulated ink (past the first 1 mm^2 of each,
+        a pixel at its nearest point of the path run on past its ends),
+        ``end_short_mm`` how much sooner it ends (before the last 1 mm^2);
+        the ``*_mean_mm`` widths are over the samples where both have ink.
     """
     from scipy.spatial import cKDTree
 
@@ -361,9 +421,14 @@ def gap(
         union = f | o
         vv, uu = np.nonzero(union)
         part_of = np.full(f.shape, -1)
+        along = np.full(f.shape, np.nan)  # arc length of each pixel's nearest point
         if len(vv):
             centres = (np.stack((uu, vv), axis=1) + 0.5) * mm_per_px
             part_of[vv, uu] = labels[cKDTree(path).query(centres)[1]]
+            # on the path run on past its ends, so that an end's cap is not folded onto it
+            path_ext, arc_ext = _run_on(path, arc)
+            along[vv, uu] = arc_ext[cKDTree(path_ext).query(centres)[1]]
+        row["start_late_mm"], row["end_short_mm"] = _reach_delta(along, f, o, px_area)
         seg = np.diff(arc) / 2  # each sample owns half of its two segments
         step_len = np.concatenate((seg, [0.0])) + np.concatenate(([0.0], seg))
         row["parts"] = {}
@@ -380,11 +445,14 @@ def gap(
         else:
             s_w, w_sim, w_obs = np.zeros(0), np.zeros(0), np.zeros(0)
         valid = w_sim > 0
+        both = valid & (w_obs > 0)
         row["width"] = {
             "arc_mm": _floats(s_w),
             "simulated_mm": _floats(w_sim),
             "observed_mm": _floats(w_obs),
             "ratio_mean": float((w_obs[valid] / w_sim[valid]).mean()) if valid.any() else None,
+            "simulated_mean_mm": float(w_sim[both].mean()) if both.any() else None,
+            "observed_mean_mm": float(w_obs[both].mean()) if both.any() else None,
         }
         rows.append(row)
 

@@ -267,7 +267,8 @@ def _verdict(d: dict) -> str:
         short = "+".join(reached["effects"])
         return f"{d['verdict']['primary']} (short: {short} {100 * reached['heldout_shrink']:.0f} %)"
     shrink = d.get("heldout_shrink")
-    tail = "" if shrink is None else f" ({100 * shrink:.0f} %)"
+    by = ", fitted on the other characters" if d.get("verdict_by") == "shared" else ""
+    tail = "" if shrink is None else f" ({100 * shrink:.0f} %{by})"
     extra = " + registration" if "registration" in d["verdict"]["effects"] else ""
     return "+".join(effects) + extra + tail
 
@@ -309,7 +310,8 @@ def write_decomposition(folder: Path, summary: dict) -> None:
         "A part these scans cannot tell is '-' and stays in the part before it. Each scan's "
         "own diagnosis is in its entry's folder (`diagnosis-*/report.md`); a verdict's "
         "percentage is its held-out shrink; `short:` the effects that shrink it by less than "
-        "a verdict needs.",
+        "a verdict needs; a verdict fitted on the other characters names the shared effects "
+        "where the scan's own names none beyond the registration.",
         "",
     ]
     shared = summary.get("shared")

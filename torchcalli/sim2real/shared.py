@@ -4,7 +4,8 @@
 characters at once: one LM problem per character, fitted on the other characters'
 scans and scored on that character's (held out by character), and one on all scans
 for the shared values (``shared_effects.yaml``). The registration is each scan's
-own and is never shared.
+own and is never shared. :func:`shared_names` picks the effects from the scans' own
+diagnoses, :func:`shared_verdicts` names them in a scan's verdict where they explain it.
 """
 
 from __future__ import annotations
@@ -20,11 +21,13 @@ from torchcalli.errors import TorchcalliError
 from torchcalli.sim2real.fit import CHUNK, DiagnoseConfig, solve_params
 from torchcalli.sim2real.model import Layout, Scene, render
 
-__all__ = ["fit_shared"]
+__all__ = ["fit_shared", "shared_names", "shared_verdicts"]
 
 
 def fit_shared(
-    scans: Sequence[tuple[str, Scene, Tensor]], names: Sequence[str], cfg: DiagnoseConfig
+    scans: Sequence[tuple[str, Scene, Tensor]],
+    names: Sequence[str],
+    cfg: DiagnoseConfig,
 ) -> dict:
     """Fit the named effects once over scans of several characters.
 
@@ -51,7 +54,7 @@ def fit_shared(
     layout = Layout.of()
     dtype = torch.float64
     folds = [*chars, None]  # each character held out, then none
-    train = torch.tensor([[c != held for c, _, _ in scans] for held in folds], dtype=dtype)
+    train = torch.tensor([[c != held for c, _, _ in scans] for held in folds])
     active = layout.mask(names)[None].expand(len(folds), -1)
     identity, scale = layout.column("identity"), layout.column("scale")
     x0 = torch.where(active, layout.column("start"), identity).to(dtype)
@@ -63,10 +66,13 @@ def fit_shared(
         return torch.cat([render(scene, layout, xc, active[ic]) for xc, ic in parts])
 
     def residual(x: Tensor, index: Tensor) -> Tensor:
-        r = [
-            (ink(scene, x, index).reshape(len(index), -1) - obs) * train[index, i, None]
-            for i, ((_, scene, _), obs) in enumerate(zip(scans, observed, strict=True))
-        ]
+        r = []
+        for i, ((_, scene, _), obs) in enumerate(zip(scans, observed, strict=True)):
+            rows = train[index, i]  # a scan is drawn only for the folds it trains
+            r_scan = x.new_zeros(len(index), obs.shape[1])
+            if rows.any():
+                r_scan[rows] = ink(scene, x[rows], index[rows]).reshape(-1, obs.shape[1]) - obs
+            r.append(r_scan)
         r.append(prior * (x - identity.to(x)) / scale.to(x) * active[index].to(x))
         return torch.cat(r, dim=1)
 
@@ -110,3 +116,51 @@ def fit_shared(
 
 def _shrink(before: float, after: float) -> float:
     return 1.0 - after / before if before > 0 else 0.0
+
+
+def shared_names(reports: Sequence[dict], cfg: DiagnoseConfig) -> list[str]:
+    """The effects to share, picked from the scans' own diagnoses.
+
+    Each catalog effect's held-out shrink is pooled over the scans (one minus its summed
+    held-out error over the summed error without it, from each report's ``effects``);
+    the best is taken, then each next one that shrinks by ``min_gain`` of what the best
+    leaves, ``max_effects`` at most, as the greedy of one scan adds effects.
+
+    Args:
+        reports: each scan's ``diagnosis.json`` report.
+        cfg: the diagnosis settings (``min_gain``, ``max_effects``).
+    Returns:
+        The effects, best first; empty where none shrinks the pooled held-out error.
+    """
+    pooled: dict[str, list[float]] = {}
+    for report in reports:
+        for e in report["effects"]:
+            if e["name"] != "registration":
+                sums = pooled.setdefault(e["name"], [0.0, 0.0])
+                sums[0] += e["gap_before"]
+                sums[1] += e["gap_after"]
+    shrink = {n: _shrink(b, a) for n, (b, a) in pooled.items()}
+    ranked = sorted((n for n in shrink if shrink[n] > 0), key=lambda n: -shrink[n])
+    if not ranked:
+        return []
+    enough = cfg.min_gain * (1.0 - shrink[ranked[0]])
+    return [ranked[0], *(n for n in ranked[1:] if shrink[n] >= enough)][: cfg.max_effects]
+
+
+def shared_verdicts(rows: Sequence[dict], shared: dict, cfg: DiagnoseConfig) -> None:
+    """Give each scan's row (``diagnosis.json``'s ``entries[].diagnoses``, in the order of
+    ``shared["scans"]``) its shrink under the effects fitted on the other characters, and
+    name those effects in its verdict where its own diagnosis named none beyond the
+    registration and they shrink its registered error by ``min_shrink``: held out by
+    character, a stricter test than the scan's own strokes (``verdict_by``: ``scan`` or
+    ``shared``)."""
+    names = [e["name"] for e in shared["effects"]]
+    for row, held in zip(rows, shared["scans"], strict=True):
+        row["shared_shrink"] = held["shrink"]
+        row["verdict_by"] = "scan"
+        own = row["verdict"]["effects"]
+        if held["shrink"] >= cfg.min_shrink and not set(own) - {"registration"}:
+            extra = ["registration"] if "registration" in own else []
+            row["verdict"] = {"primary": names[0], "effects": names + extra}
+            row["heldout_shrink"] = held["shrink"]
+            row["verdict_by"] = "shared"
