@@ -142,3 +142,15 @@ def test_the_wang2020_twin_takes_apart_like_the_authors_scans(char):
     assert 0.10 < parts.random < 0.20, parts  # the docs' run: 0.149 (思), 0.122 (我)
     assert 0.15 < parts.registration < 0.35, parts  # the page 2.2 mm off, 3 % small
     assert 0.65 < parts.ceiling_iou < 0.80, parts  # the docs' run: 0.753, 0.772
+
+
+def test_the_press_response_scales_the_press_about_its_pivot():
+    ramp = np.linspace(1.0, 5.0, 201)  # the press from 1 to 5 mm along the stroke
+    still = {**STILL, "touch_mm": 0.0, "ramp_mm": 1e-6}
+    rng = np.random.default_rng(0)
+    (same,) = apply([line(ramp)], contact(**still), rng)
+    np.testing.assert_array_equal(same.points[1:, 2], ramp[1:])  # gain 1: as commanded
+    (out,) = apply([line(ramp)], contact(press_gain=0.5, press_pivot_mm=3.0, **still), rng)
+    np.testing.assert_allclose(out.points[1:, 2], 3.0 + 0.5 * (ramp[1:] - 3.0))
+    with pytest.raises(TorchcalliError, match=r"twin\.contact\.press_gain"):
+        twin(contact={"press_gain": 0.0}).check()

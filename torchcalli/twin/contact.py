@@ -11,6 +11,9 @@ stroke lies about a millimetre off, differently on each sheet):
   spring back and the point rides ``release_mm`` shallower than commanded (taken
   up over ``ramp_mm``): a stroke that ends at a light press, as a flick does,
   loses its tail.
+- The press response: the belly spreads less than commanded at a deep press and
+  more at a light one, the press about ``press_pivot_mm`` scaled by
+  ``press_gain``: the widths of real strokes vary less than the model's.
 - The point's set: after each dip the wet point is combed off the handle's axis,
   by a random (x, y) of sigma ``scatter_mm`` a stroke, and forms longer or
   shorter, pressing a random ``press_scatter_mm`` deeper (both new at each
@@ -48,6 +51,9 @@ class ContactConfig:
         press_scatter_mm: sigma of the point's random extra press, drawn for each
             stroke. [0, 3]
         trail_mm: the point lags the handle by this much along the motion. [-5, 5]
+        press_gain: the press in contact is ``press_pivot_mm`` + this x (commanded -
+            ``press_pivot_mm``) (1: as commanded). (0, 2]
+        press_pivot_mm: the press that ``press_gain`` leaves as it is. [0, 10]
     """
 
     enabled: bool = False
@@ -57,6 +63,8 @@ class ContactConfig:
     scatter_mm: float = 0.7
     press_scatter_mm: float = 0.0
     trail_mm: float = 1.0
+    press_gain: float = 1.0
+    press_pivot_mm: float = 3.0
 
     def check(self) -> None:
         """Raise a one-line :class:`TorchcalliError` naming ``twin.contact.<field>``."""
@@ -71,6 +79,8 @@ class ContactConfig:
                 "scatter_mm": (0.0, 5.0, True, True, "mm"),
                 "press_scatter_mm": (0.0, 3.0, True, True, "mm"),
                 "trail_mm": (-5.0, 5.0, True, True, "mm"),
+                "press_gain": (0.0, 2.0, False, True),
+                "press_pivot_mm": (0.0, 10.0, True, True, "mm"),
             },
         )
 
@@ -99,7 +109,8 @@ def _follow(path: StrokePath, cfg: ContactConfig, offset: np.ndarray) -> StrokeP
     # travel in contact, from the stroke's first contact on
     s = np.concatenate(([0.0], np.cumsum(step * (touching[1:] & touching[:-1]))))
     press = np.clip((s - cfg.touch_mm) / cfg.ramp_mm, 0.0, 1.0)
-    z = z + offset[2] * touching
+    # the press response about its pivot (exactly the commanded press at gain 1)
+    z = z + ((cfg.press_gain - 1.0) * (z - cfg.press_pivot_mm) + offset[2]) * touching
     z_new = np.where(touching, np.where(press > 0, z * press, -1e-3), z)
     if touching.any():  # after the deepest press the point rides release_mm higher
         deepest = len(z) - 1 - int(np.argmax(z[::-1]))  # the last of the deepest
