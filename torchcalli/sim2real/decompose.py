@@ -42,6 +42,7 @@ import torch
 
 from torchcalli.errors import TorchcalliError
 from torchcalli.optimize.metrics import iou
+from torchcalli.sim2real.gap import width_response
 from torchcalli.sim2real.registration import Registration, register
 from torchcalli.sim2real.scan import load_scan, resample
 
@@ -434,8 +435,6 @@ class Prepared:
 def _strokes_row(reports: Sequence[dict]) -> dict | None:
     """Where the entry's scans differ, stroke by stroke, pooled over its scans: the median
     late start and short end (mm) and the width response (None without diagnoses)."""
-    from torchcalli.sim2real.gap import width_response
-
     rows = [st for report in reports for st in report["where"]]
     if not rows:
         return None

@@ -25,9 +25,7 @@ __all__ = ["fit_shared", "shared_names", "shared_verdicts"]
 
 
 def fit_shared(
-    scans: Sequence[tuple[str, Scene, Tensor]],
-    names: Sequence[str],
-    cfg: DiagnoseConfig,
+    scans: Sequence[tuple[str, Scene, Tensor]], names: Sequence[str], cfg: DiagnoseConfig
 ) -> dict:
     """Fit the named effects once over scans of several characters.
 
@@ -68,10 +66,11 @@ def fit_shared(
     def residual(x: Tensor, index: Tensor) -> Tensor:
         r = []
         for i, ((_, scene, _), obs) in enumerate(zip(scans, observed, strict=True)):
-            rows = train[index, i]  # a scan is drawn only for the folds it trains
+            trains = train[index, i]  # a scan is drawn only for the folds it trains
             r_scan = x.new_zeros(len(index), obs.shape[1])
-            if rows.any():
-                r_scan[rows] = ink(scene, x[rows], index[rows]).reshape(-1, obs.shape[1]) - obs
+            if trains.any():
+                drawn = ink(scene, x[trains], index[trains]).reshape(-1, obs.shape[1])
+                r_scan[trains] = drawn - obs
             r.append(r_scan)
         r.append(prior * (x - identity.to(x)) / scale.to(x) * active[index].to(x))
         return torch.cat(r, dim=1)
