@@ -129,11 +129,13 @@ def test_a_scan_names_the_shared_effects_where_its_own_verdict_names_none():
         {"verdict": {"primary": "unexplained", "effects": []}},
         {"verdict": {"primary": "lift", "effects": ["lift"]}, "heldout_shrink": 0.3},
         {"verdict": {"primary": "unexplained", "effects": []}},
+        {"verdict": {"primary": "none", "effects": []}},
+        {"verdict": {"primary": "none", "effects": []}},
     ]
     fitted = ["ink_depletion", "touch_down"]
     shared = {
         "effects": [{"name": n} for n in fitted],
-        "scans": [{"shrink": s} for s in (0.25, 0.2, 0.5, 0.19)],
+        "scans": [{"shrink": s} for s in (0.25, 0.2, 0.5, 0.19, 0.5, 0.85)],
     }
     shared_verdicts(rows, shared, DiagnoseConfig())
     assert rows[0]["verdict"] == {
@@ -144,4 +146,7 @@ def test_a_scan_names_the_shared_effects_where_its_own_verdict_names_none():
     assert rows[1]["verdict"]["effects"] == fitted and rows[1]["verdict_by"] == "shared"
     assert rows[2]["verdict"]["effects"] == ["lift"] and rows[2]["verdict_by"] == "scan"
     assert rows[3]["verdict"]["primary"] == "unexplained"  # 19 %: short of min_shrink
-    assert [r["shared_shrink"] for r in rows] == [0.25, 0.2, 0.5, 0.19]
+    # a scan within its noise keeps `none` unless they shrink it by none_shrink (0.8)
+    assert rows[4]["verdict"]["primary"] == "none" and rows[4]["verdict_by"] == "scan"
+    assert rows[5]["verdict"]["effects"] == fitted and rows[5]["verdict_by"] == "shared"
+    assert [r["shared_shrink"] for r in rows] == [0.25, 0.2, 0.5, 0.19, 0.5, 0.85]

@@ -18,7 +18,7 @@ from torch import Tensor
 
 from torchcalli.effects import CATALOG
 from torchcalli.errors import TorchcalliError
-from torchcalli.sim2real.fit import CHUNK, DiagnoseConfig, solve_params
+from torchcalli.sim2real.fit import CHUNK, NONE, DiagnoseConfig, solve_params
 from torchcalli.sim2real.model import Layout, Scene, render
 
 __all__ = ["fit_shared", "shared_names", "shared_verdicts"]
@@ -152,13 +152,14 @@ def shared_verdicts(rows: Sequence[dict], shared: dict, cfg: DiagnoseConfig) -> 
     name those effects in its verdict where its own diagnosis named none beyond the
     registration and they shrink its registered error by ``min_shrink``: held out by
     character, a stricter test than the scan's own strokes (``verdict_by``: ``scan`` or
-    ``shared``)."""
+    ``shared``). A scan whose own verdict is ``none`` needs ``none_shrink``, as there."""
     names = [e["name"] for e in shared["effects"]]
     for row, held in zip(rows, shared["scans"], strict=True):
         row["shared_shrink"] = held["shrink"]
         row["verdict_by"] = "scan"
         own = row["verdict"]["effects"]
-        if held["shrink"] >= cfg.min_shrink and not set(own) - {"registration"}:
+        enough = cfg.none_shrink if row["verdict"]["primary"] == NONE else cfg.min_shrink
+        if held["shrink"] >= enough and not set(own) - {"registration"}:
             extra = ["registration"] if "registration" in own else []
             row["verdict"] = {"primary": names[0], "effects": names + extra}
             row["heldout_shrink"] = held["shrink"]
